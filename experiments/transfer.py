@@ -1,0 +1,43 @@
+"""Policy transfer: evaluate one policy in the reference Gymnasium-Robotics env and in our MJX env.
+
+    python experiments/transfer.py --task hammer --policy ../shared/reference/dapg_policies/hammer.npz \
+        [--episodes 50] [--backends mujoco,mjx] [--json results.json]
+
+The test that matters for the env port: a policy that solves a task in the reference env should solve it in ours
+at a similar rate (issue: target >= 90 % for the released DAPG hammer and door experts, which succeed 50/50 in the
+reference). Prints one line per backend and, with --json, writes both results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from mjx_irl.evaluate import evaluate_mjx, evaluate_reference
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--policy", required=True, help="policy npz in the DAPG layout, or an export directory")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per backend (default: 50)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--backends", default="mujoco,mjx", help="comma-separated subset of mujoco,mjx")
+    parser.add_argument("--json", help="write the results to this JSON file")
+    args = parser.parse_args()
+    results = []
+    for backend in args.backends.split(","):
+        fn = {"mujoco": evaluate_reference, "mjx": evaluate_mjx}[backend]
+        result = fn(args.task, args.policy, args.episodes, args.seed)
+        result["policy"] = str(args.policy)
+        results.append(result)
+        print(f"{args.task:9s} {backend:7s} episodes {result['episodes']:4d}  success {result['success_rate']:6.1%}  "
+              f"return {result['return_mean']:9.1f} ± {result['return_std']:7.1f}  ({result['seconds']:.1f} s)",
+              flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,251 @@
+"""Command-line plumbing: error types, exit codes, one-line error reporting and argument parsers.
+
+Exit statuses of ``python -m mjx_irl.run``:
+
+* ``0``: success.
+* ``2`` (``EXIT_USAGE``): the user asked for something impossible (bad flag, bad value, a run directory
+  that is in the way, a missing or malformed demo file); nothing was trained.
+* ``3`` (``EXIT_DIVERGED``): training produced a NaN/Inf; the message names the iteration and quantity.
+* ``130`` (``EXIT_INTERRUPTED``): Ctrl-C, the shell's convention (128 + SIGINT).
+
+Each of these prints exactly one line ``error: <message>`` on stderr and no traceback; anything else
+(a bug) still raises with its full traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import functools
+import itertools
+import math
+import sys
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import Any, NoReturn, TypeVar
+
+import numpy as np
+
+EXIT_USAGE = 2  # argparse's own convention for usage errors
+EXIT_DIVERGED = 3
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
+
+_MAX_SEED = 2**32 - 1  # without jax_enable_x64, jax.random.key(2**32) silently equals key(0)
+_MAX_SEED_COUNT = 65536  # guards against a typo such as 0-40000000 allocating millions of runs
+
+
+class UsageError(argparse.ArgumentTypeError):
+    """The user asked for something that cannot be done; reported as one line, exit status 2.
+
+    It subclasses ``argparse.ArgumentTypeError`` so that the parsers below can be passed straight to
+    ``add_argument(type=...)``: argparse then reports ``argument --seeds: <our message>`` instead of its
+    generic ``invalid parse_seeds value``. Outside argparse it is an ordinary exception.
+    """
+
+
+class TrainingDiverged(Exception):
+    """A non-finite value appeared in physics or losses; reported as one line, exit status 3.
+
+    Attributes:
+      iteration: the training iteration (0-based) whose metrics held the value.
+      quantity: name of the offending metric (with an index for non-scalar metrics).
+      value: the offending value, as a Python float.
+    """
+
+    def __init__(self, iteration: int, quantity: str, value: float):
+        self.iteration = int(iteration)
+        self.quantity = str(quantity)
+        self.value = float(value)
+        super().__init__(f"training diverged at iteration {self.iteration}: {self.quantity} is {self.value}")
+
+
+# Exception types that main_guard reports as usage errors (exit 2). Callers extend it, e.g.
+# ``main_guard(main, usage_errors=USAGE_ERRORS + (DemoError,))``; a tuple, so nothing can mutate it.
+USAGE_ERRORS: tuple[type[BaseException], ...] = (UsageError,)
+
+
+def one_line(message: object) -> str:
+    """``str(message)`` with every run of whitespace (newlines included) collapsed to one space."""
+    return " ".join(str(message).split())
+
+
+def _report(message: object, exit_status: int, stream=None) -> NoReturn:
+    print(f"error: {one_line(message)}", file=stream if stream is not None else sys.stderr, flush=True)
+    sys.exit(exit_status)
+
+
+@contextlib.contextmanager
+def error_exit(usage_errors: tuple[type[BaseException], ...] = USAGE_ERRORS) -> Iterator[None]:
+    """Context that turns known errors into ``error: <one line>`` on stderr and ``SystemExit``.
+
+    ``usage_errors`` -> exit 2, ``TrainingDiverged`` -> exit 3, ``KeyboardInterrupt`` -> exit 130.
+    Other exceptions propagate unchanged (they are bugs and deserve a traceback).
+    """
+    try:
+        yield
+    except TrainingDiverged as error:
+        _report(error, EXIT_DIVERGED)
+    except usage_errors as error:
+        _report(str(error) or type(error).__name__, EXIT_USAGE)
+    except KeyboardInterrupt:
+        _report("interrupted", EXIT_INTERRUPTED)
+
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def main_guard(fn: F | None = None, *, usage_errors: tuple[type[BaseException], ...] = USAGE_ERRORS):
+    """Decorator form of ``error_exit``: ``@main_guard`` or ``@main_guard(usage_errors=...)``.
+
+    The wrapped function's return value is passed through on success.
+    """
+
+    def decorate(inner: F) -> F:
+        @functools.wraps(inner)
+        def wrapper(*args, **kwargs):
+            with error_exit(usage_errors):
+                return inner(*args, **kwargs)
+
+        return wrapper  # type: ignore[return-value]
+
+    return decorate(fn) if fn is not None else decorate
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """``argparse.ArgumentParser`` whose errors are one line ``error: ...`` and exit status 2.
+
+    (The stock parser prints the whole usage block before its message.)
+    """
+
+    def error(self, message: str) -> NoReturn:
+        _report(f"{message} (see {self.prog} --help)", EXIT_USAGE)
+
+
+def check_finite(metrics: Mapping[str, Any], iteration: int) -> None:
+    """Raises ``TrainingDiverged`` naming the first non-finite metric (in the mapping's order).
+
+    Args:
+      metrics: name -> scalar or array (jax or numpy); integer and boolean entries are always finite.
+      iteration: the iteration these metrics came from, for the message.
+    """
+    for name, value in metrics.items():
+        array = np.asarray(value)
+        if not np.issubdtype(array.dtype, np.inexact):
+            continue
+        bad = np.flatnonzero(~np.isfinite(array))
+        if bad.size:
+            if array.ndim == 0:
+                raise TrainingDiverged(iteration, name, array.item())
+            index = np.unravel_index(bad[0], array.shape)
+            raise TrainingDiverged(iteration, f"{name}[{','.join(map(str, index))}]", array[index].item())
+
+
+def _parse_float(text: str, what: str) -> float:
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise UsageError(f"{what}: {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise UsageError(f"{what}: {text!r} is not finite")
+    return value
+
+
+def validate_beta(value: str | float) -> float:
+    """The reward-normalisation step beta, checked to lie in [0, 1] (usable as argparse ``type``)."""
+    beta = _parse_float(value, "beta") if isinstance(value, str) else float(value)
+    if not 0.0 <= beta <= 1.0:  # also rejects NaN
+        raise UsageError(f"beta (reward-normalisation step) must be in [0, 1], got {value}")
+    return beta
+
+
+def validate_omega(value: str | float) -> float:
+    """The noise-sample ratio omega, checked to lie in [0, 1) (usable as argparse ``type``).
+
+    omega = 1 would leave no policy samples for the discriminator, hence the open upper end.
+    """
+    omega = _parse_float(value, "omega") if isinstance(value, str) else float(value)
+    if not 0.0 <= omega < 1.0:
+        raise UsageError(f"omega (noise-sample ratio) must be in [0, 1), got {value}")
+    return omega
+
+
+def parse_sweep(
+    text: str, validators: Mapping[str, Callable[[float], float]] | None = None
+) -> tuple[str, tuple[float, ...]]:
+    """Parses ``name=v1,v2,...`` into ``(name, (v1, v2, ...))``.
+
+    Args:
+      text: the flag's value.
+      validators: if given, the allowed names, each with a function that checks (and may convert)
+        one value, raising ``UsageError`` (e.g. ``{"beta": validate_beta, "omega": validate_omega}``).
+
+    Raises:
+      UsageError: naming the bad part (missing ``=``, unknown name, a value that is not a finite
+        number or fails its validator, a repeated value).
+    """
+    name, sep, values_text = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise UsageError(f"sweep {text!r} is not of the form name=v1,v2,...")
+    if validators is not None and name not in validators:
+        raise UsageError(f"cannot sweep {name!r}; sweepable: {', '.join(sorted(validators))}")
+    items = [item.strip() for item in values_text.split(",")]
+    if not any(items):
+        raise UsageError(f"sweep {text!r} lists no values")
+    values = []
+    for item in items:
+        if not item:
+            raise UsageError(f"sweep {text!r} has an empty value")
+        value = _parse_float(item, f"sweep value for {name}")
+        if validators is not None:
+            value = validators[name](value)
+        if value in values:
+            raise UsageError(f"sweep {text!r} repeats the value {item}")
+        values.append(value)
+    return name, tuple(values)
+
+
+def sweep_grid(sweeps: Sequence[tuple[str, Sequence[float]]]) -> list[dict[str, float]]:
+    """The Cartesian product of parsed sweeps, as one ``{name: value}`` dict per configuration.
+
+    The last sweep varies fastest; no sweeps gives one empty configuration.
+    """
+    names = [name for name, _ in sweeps]
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise UsageError(f"--sweep given more than once for {', '.join(repeated)}")
+    return [dict(zip(names, combo)) for combo in itertools.product(*(values for _, values in sweeps))]
+
+
+def configuration_label(values: Mapping[str, float]) -> str:
+    """A stable, human-readable name for one sweep configuration, e.g. ``beta=0.1,omega=0.5``."""
+    # repr is the shortest text that round-trips, so distinct values always get distinct labels
+    return ",".join(f"{name}={float(value)!r}" for name, value in values.items()) or "default"
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """Parses ``0-4`` (inclusive), ``0,2,5`` or a mix such as ``0-2,7`` into a tuple of seeds.
+
+    Raises:
+      UsageError: for an empty list, a non-integer (negative seeds included), a seed > 2**32-1,
+        a reversed range, a repeated seed or more than 65536 seeds.
+    """
+    seeds: dict[int, None] = {}  # insertion-ordered set
+    for item in text.split(","):
+        item = item.strip()
+        first, dash, last = item.partition("-")
+        try:
+            low = int(first)
+            high = int(last) if dash else low
+        except ValueError:
+            raise UsageError(f"seeds {text!r}: {item!r} is not a seed or a range like 0-4") from None
+        if low > high:
+            raise UsageError(f"seeds {text!r}: range {item!r} is reversed")
+        if high > _MAX_SEED:
+            raise UsageError(f"seeds {text!r}: seeds must be in [0, {_MAX_SEED}]")
+        if len(seeds) + high - low + 1 > _MAX_SEED_COUNT:
+            raise UsageError(f"seeds {text!r}: more than {_MAX_SEED_COUNT} seeds")
+        for seed in range(low, high + 1):
+            if seed in seeds:
+                raise UsageError(f"seeds {text!r}: seed {seed} is repeated")
+            seeds[seed] = None
+    return tuple(seeds)

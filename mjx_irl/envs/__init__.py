@@ -1,0 +1,26 @@
+"""The four Adroit hand tasks on MuJoCo MJX: ``make(task)``."""
+
+from __future__ import annotations
+
+from mjx_irl.envs.hand import AdroitHandEnv, SimConfig
+from mjx_irl.envs.types import Env, State
+
+TASKS = ("hammer", "door", "pen", "relocate")
+
+
+def make(task: str, sim: SimConfig = SimConfig()) -> AdroitHandEnv:
+    """Build the MJX env of an Adroit task. Raises ValueError for an unknown name."""
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; expected one of: {', '.join(TASKS)}")
+    if task == "hammer":
+        from mjx_irl.envs.hammer import HammerEnv as cls
+    elif task == "door":
+        from mjx_irl.envs.door import DoorEnv as cls
+    elif task == "pen":
+        from mjx_irl.envs.pen import PenEnv as cls
+    else:
+        from mjx_irl.envs.relocate import RelocateEnv as cls
+    return cls(sim)
+
+
+__all__ = ["TASKS", "make", "AdroitHandEnv", "SimConfig", "Env", "State"]

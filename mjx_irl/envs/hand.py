@@ -1,0 +1,301 @@
+"""The shared Adroit hand base: model loading, the MJX edits every task needs, and the env step.
+
+The models are the ones shipped inside the ``gymnasium-robotics`` wheel (the reference CPU envs
+``AdroitHand*-v1``). Every change MJX needs is made here in code with ``mujoco.MjSpec``; nothing is copied.
+
+Edits common to all tasks (each changes what is said, nothing else):
+- Collisions only through explicit contact pairs (every geom's contype/conaffinity set to 0). The shipped model
+  collides everything with everything that has conaffinity 1, which MJX turns into hundreds of contact slots
+  (computed every substep, whether touching or not). The pairs each task lists keep the contacts its behaviour needs:
+  hand against the object, the object against the world, the hand against table/board/door. Each pair carries the
+  contact parameters MuJoCo would have mixed for that geom pair (condim max, friction max, solref/solimp averaged,
+  margins and gaps summed as MuJoCo 4 does), so a contact that exists in both models behaves the same.
+- The table box becomes a plane at the table top (z = 0). Above the 0.9 m x 0.9 m table top nothing changes; beyond
+  its edge, things rest at z = 0 instead of falling to the floor. Planes collide cheaply with every primitive,
+  cylinders included, which boxes do not in MJX.
+- Margins of pairs that MJX handles with its convex (GJK/EPA) path are set to 0: MJX registers those contacts only on
+  penetration, so a margin there would make CPU MuJoCo and MJX disagree (measured: ~0.7 mm in resting height).
+- ``noslip_iterations = 0``: MJX ignores noslip; setting it to 0 makes CPU MuJoCo simulate the same thing.
+- Newton solver iterations and line-search iterations from ``SimConfig`` (the shipped 20/50 cost 3-5x more).
+- Sensors the envs do not read are removed (only hammer reads its nail touch sensor).
+
+Task parameters that the reference reset writes into the *model* (board height, door frame position, pen target
+orientation, relocate object start and target) stay model fields: each env carries its values in ``State.info``
+and ``task_model(params)`` writes them into its own copy of those few model arrays (``body_pos``, ``body_quat``,
+``site_pos``) inside the vmapped step. That is exactly what the reference does, for every env of a batch. Mocap
+bodies would be cheaper to write, but MJX 3.17's kinematics places a mocap body's *children* from the model's
+``body_pos`` (the nail would stay behind its board, the door behind its frame).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Iterable
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from mjx_irl.envs.types import State
+
+FRAME_SKIP = 5  # reference envs: frame_skip=5 with timestep 0.002 s (10 ms per env step)
+
+FINGERTIPS = ("C_ffdistal", "C_mfdistal", "C_rfdistal", "C_lfdistal", "C_thdistal")
+MIDDLES = ("C_ffmiddle", "C_mfmiddle", "C_rfmiddle", "C_lfmiddle", "C_thmiddle")
+PROXIMALS = ("C_ffproximal", "C_mfproximal", "C_rfproximal", "C_lfproximal", "C_thproximal")
+PALM = ("C_palm0", "C_palm1", "C_lfmetacarpal")
+ARM = ("C_forearm1", "C_wrist")
+HAND = FINGERTIPS + MIDDLES + PROXIMALS + PALM
+TABLE = "table_top"  # the table geom is unnamed as shipped; build_model names it
+# Every hand geom against the table top (planes are the cheapest pairs). Findings: door and relocate change without
+# hand-table contacts; the one-step parity test found middle phalanges on the table in relocate.
+WORLD_PAIRS = [(g, TABLE) for g in HAND + ARM]
+
+_PRIMITIVES = {int(t) for t in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CAPSULE)}
+
+
+def asset_dir() -> Path:
+    """The Adroit models inside the installed gymnasium-robotics wheel (found without importing the package, whose
+    import needs rendering and multi-agent dependencies that a GPU box may lack)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("gymnasium_robotics")
+    if spec is None or spec.origin is None:
+        raise ImportError("gymnasium-robotics is not installed; it ships the Adroit models (pip install gymnasium-robotics)")
+    return Path(spec.origin).parent / "envs" / "assets" / "adroit_hand"
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Solver settings. Defaults come from ../shared/notes/mjx-adroit-findings.md and experiments/RESULTS.md."""
+
+    solver_iterations: int = 4  # findings: 4 Newton iterations suffice for all DAPG experts (shipped: 20)
+    ls_iterations: int = 12  # findings: 8 breaks the hammer expert (5 %), 12 and 16 keep it at 100 % (shipped: 50)
+    hand_self_collisions: bool = True  # the 19 finger-finger pairs the shipped model lists explicitly
+
+
+def reference_model(task: str) -> mujoco.MjModel:
+    """The model exactly as the reference env compiles it (before its actuator edits)."""
+    return mujoco.MjModel.from_xml_path(str(asset_dir() / f"adroit_{task}.xml"))
+
+
+def set_reference_actuation(model: mujoco.MjModel) -> None:
+    """The actuator gains and biases the reference envs set in ``__init__`` (position servos; wrist/arm kp 10)."""
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(model.nu)]
+    wr0, wr1 = names.index("A_WRJ1"), names.index("A_WRJ0") + 1
+    ff0, th1 = names.index("A_FFJ3"), names.index("A_THJ0") + 1
+    model.actuator_gainprm[wr0:wr1, :3] = np.array([10, 0, 0])
+    model.actuator_gainprm[ff0:th1, :3] = np.array([1, 0, 0])
+    model.actuator_biasprm[wr0:wr1, :3] = np.array([0, -10, 0])
+    model.actuator_biasprm[ff0:th1, :3] = np.array([0, -1, 0])
+
+
+def _mixed_pair_params(ref: mujoco.MjModel, g1: int, g2: int) -> dict[str, Any]:
+    """The contact parameters MuJoCo mixes for a dynamically found pair (mj_contactParam), for an explicit pair."""
+    if ref.geom_priority[g1] != ref.geom_priority[g2]:
+        src = g1 if ref.geom_priority[g1] > ref.geom_priority[g2] else g2
+        fr = ref.geom_friction[src]
+        solref, solimp = ref.geom_solref[src], ref.geom_solimp[src]
+        condim = int(ref.geom_condim[src])
+    else:
+        fr = np.maximum(ref.geom_friction[g1], ref.geom_friction[g2])
+        s1, s2 = ref.geom_solmix[g1], ref.geom_solmix[g2]
+        mix = 0.5 if (s1 < mujoco.mjMINVAL and s2 < mujoco.mjMINVAL) else s1 / (s1 + s2)
+        solref = mix * ref.geom_solref[g1] + (1 - mix) * ref.geom_solref[g2]
+        solimp = mix * ref.geom_solimp[g1] + (1 - mix) * ref.geom_solimp[g2]
+        condim = int(max(ref.geom_condim[g1], ref.geom_condim[g2]))
+    return dict(
+        condim=condim,
+        friction=[fr[0], fr[0], fr[1], fr[2], fr[2]],
+        solref=list(solref),
+        solimp=list(solimp),
+        # MuJoCo 4 adds the two geoms' margins and gaps (seen: includemargin 0.001 for two 0.0005 margins).
+        margin=float(ref.geom_margin[g1] + ref.geom_margin[g2]),
+        gap=float(ref.geom_gap[g1] + ref.geom_gap[g2]),
+    )
+
+
+def keep_reference_inertia(spec: mujoco.MjSpec, ref: mujoco.MjModel, body_name: str) -> None:
+    """Pin a body's mass and inertia to the shipped values, so geometry stand-ins don't change its dynamics."""
+    b = ref.body(body_name).id
+    body = spec.body(body_name)
+    body.explicitinertial = True
+    body.mass = float(ref.body_mass[b])
+    body.ipos = ref.body_ipos[b].copy()
+    body.iquat = ref.body_iquat[b].copy()
+    body.inertia = ref.body_inertia[b].copy()
+
+
+def name_geom(spec: mujoco.MjSpec, body_name: str, index: int, name: str) -> mujoco.MjsGeom:
+    geom = spec.body(body_name).geoms[index]
+    geom.name = name
+    return geom
+
+
+def build_model(
+    task: str,
+    edit_task: Any,
+    contact_pairs: Iterable[tuple[str, str]],
+    sim: SimConfig,
+    keep_sensors: tuple[str, ...] = (),
+) -> mujoco.MjModel:
+    """Load the shipped model of ``task``, apply the common edits and ``edit_task(spec, ref)``, compile.
+
+    ``edit_task`` names geoms it pairs and makes its geometry stand-ins; ``contact_pairs`` (geom names) are the
+    only collisions left.
+    """
+    ref = reference_model(task)
+    spec = mujoco.MjSpec.from_file(str(asset_dir() / f"adroit_{task}.xml"))
+    table = name_geom(spec, "table", 0, TABLE)
+    table.type = mujoco.mjtGeom.mjGEOM_PLANE
+    table.pos = [0.0, 0.0, 0.0]  # shipped box: centre z = -0.025, half height 0.025, so its top is at z = 0
+    table.size = [0.45, 0.45, 0.025]
+    edit_task(spec, ref)
+
+    # Pair parameters come from the shipped geoms; pair geometry types from the edited ones.
+    edited = spec.compile()
+    for g in spec.geoms:
+        g.contype = 0
+        g.conaffinity = 0
+    if not sim.hand_self_collisions:
+        for p in list(spec.pairs):
+            spec.delete(p)
+    for n1, n2 in contact_pairs:
+        e1, e2 = edited.geom(n1).id, edited.geom(n2).id
+        r1, r2 = _reference_geom_id(ref, edited, e1), _reference_geom_id(ref, edited, e2)
+        params = _mixed_pair_params(ref, r1, r2)
+        if not {int(edited.geom_type[e1]), int(edited.geom_type[e2])} <= _PRIMITIVES:
+            params["margin"] = 0.0
+        spec.add_pair(geomname1=n1, geomname2=n2, **params)
+
+    for s in list(spec.sensors):
+        if s.name not in keep_sensors:
+            spec.delete(s)
+    spec.option.noslip_iterations = 0
+    spec.option.iterations = sim.solver_iterations
+    spec.option.ls_iterations = sim.ls_iterations
+    model = spec.compile()
+    set_reference_actuation(model)
+    return model
+
+
+def _reference_geom_id(ref: mujoco.MjModel, edited: mujoco.MjModel, geom_id: int) -> int:
+    """Edits only rename/retype geoms, so ids coincide; check that they still sit on the same body."""
+    assert ref.ngeom == edited.ngeom and ref.geom_bodyid[geom_id] == edited.geom_bodyid[geom_id]
+    return geom_id
+
+
+def pairs(group_a: Iterable[str], group_b: Iterable[str]) -> list[tuple[str, str]]:
+    return [(a, b) for a in group_a for b in group_b]
+
+
+class AdroitHandEnv:
+    """Base class of the four Adroit tasks: MJX model, action mapping, frame-skipped step, State bookkeeping.
+
+    Subclasses set the task constants and implement ``_edit_spec``, ``_contact_pairs``, ``sample_params``,
+    ``_apply_params`` and ``observe``.
+    """
+
+    task: str
+    episode_length: int
+    observation_size: int
+    task_feature_indices: tuple[int, ...]
+    keep_sensors: tuple[str, ...] = ()
+
+    def __init__(self, sim: SimConfig = SimConfig()):
+        self.sim = sim
+        self.mj_model = build_model(self.task, self._edit_spec, self._contact_pairs(sim), sim, self.keep_sensors)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self.action_size = int(self.mj_model.nu)
+        ctrlrange = self.mj_model.actuator_ctrlrange
+        self._act_mean = jnp.asarray(ctrlrange.mean(axis=1), jnp.float32)
+        self._act_rng = jnp.asarray(0.5 * (ctrlrange[:, 1] - ctrlrange[:, 0]), jnp.float32)
+        self._init_qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
+
+    # --- task hooks -------------------------------------------------------------------------------------------
+    def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:
+        raise NotImplementedError
+
+    def _contact_pairs(self, sim: SimConfig) -> list[tuple[str, str]]:
+        raise NotImplementedError
+
+    def sample_params(self, key: jax.Array) -> dict[str, jax.Array]:
+        """The per-episode task parameters the reference ``reset_model`` draws."""
+        raise NotImplementedError
+
+    def task_model(self, params: dict[str, jax.Array]) -> mjx.Model:
+        """The MJX model of one env: the shared model with this env's task parameters written in."""
+        return self.mjx_model
+
+    def observe(self, data: mjx.Data, params: dict[str, jax.Array]) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(obs, dense v0 reward, goal_achieved) of ``data`` as the reference computes them after a step."""
+        raise NotImplementedError
+
+    # --- shared machinery -------------------------------------------------------------------------------------
+    def make_data(self, qpos: jax.Array, qvel: jax.Array, params: dict[str, jax.Array]) -> mjx.Data:
+        """MJX data holding a physical state and task parameters, with positions computed (``mjx.forward``)."""
+        data = mjx.make_data(self.mjx_model)
+        data = data.replace(qpos=jnp.asarray(qpos, data.qpos.dtype), qvel=jnp.asarray(qvel, data.qvel.dtype))
+        return mjx.forward(self.task_model(params), data)
+
+    def reset(self, key: jax.Array) -> State:
+        params = self.sample_params(key)
+        qpos, qvel = self.initial_qpos_qvel(params)
+        return self.init_state(qpos, qvel, params)
+
+    def init_state(self, qpos: jax.Array, qvel: jax.Array, params: dict[str, jax.Array]) -> State:
+        """A fresh episode's State at a given physical state (``reset`` uses the reference's initial one)."""
+        data = self.make_data(qpos, qvel, params)
+        obs, _, goal = self.observe(data, params)
+        info = dict(params, truncation=jnp.bool_(False), nan_action=jnp.bool_(False))
+        metrics = {"goal_achieved": goal, "step": jnp.int32(0)}
+        return State(data, obs, jnp.float32(0.0), jnp.bool_(False), metrics, info)
+
+    def initial_qpos_qvel(self, params: dict[str, jax.Array]) -> tuple[jax.Array, jax.Array]:
+        """The reference resets to ``init_qpos`` (= qpos0) and zero velocity."""
+        return self._init_qpos, jnp.zeros(self.mj_model.nv, jnp.float32)
+
+    def check_action(self, action: jax.Array) -> None:
+        """Trace-time check: the action of one env is a float vector of ``action_size``."""
+        shape = getattr(action, "shape", None)
+        if shape != (self.action_size,):
+            raise ValueError(
+                f"{self.task}: action must have shape ({self.action_size},) for one env (vmap for batches), "
+                f"got {shape}"
+            )
+        if not jnp.issubdtype(action.dtype, jnp.floating):
+            raise TypeError(f"{self.task}: action must be a floating-point array, got dtype {action.dtype}")
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One env step: clip to [-1, 1], map to ``mid + a * half_range``, 5 physics substeps.
+
+        NaN entries of the action are replaced by 0 (the middle of each actuator's range) and flagged in
+        ``info["nan_action"]``, so a NaN from a policy never reaches the simulator state.
+        """
+        self.check_action(action)
+        nan = jnp.isnan(action)
+        action = jnp.where(nan, 0.0, action)
+        ctrl = self._act_mean + jnp.clip(action, -1.0, 1.0) * self._act_rng
+        data = state.data.replace(ctrl=ctrl.astype(state.data.ctrl.dtype))
+        params = {k: v for k, v in state.info.items() if k not in ("truncation", "nan_action")}
+        model = self.task_model(params)
+        data = jax.lax.fori_loop(0, FRAME_SKIP, lambda _, d: mjx.step(model, d), data)
+        obs, reward, goal = self.observe(data, params)
+        step = state.metrics["step"] + 1
+        done = step >= self.episode_length
+        info = dict(state.info, truncation=done, nan_action=jnp.any(nan))
+        metrics = dict(state.metrics, goal_achieved=goal, step=step)
+        return state.replace(
+            data=data, obs=obs, reward=reward.astype(jnp.float32), done=done, metrics=metrics, info=info
+        )
+
+    def from_reference_state(self, state: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, dict]:
+        """(qpos, qvel, params) of ours for a reference ``get_env_state()`` dict (DAPG ``init_state_dict``)."""
+        raise NotImplementedError
+
+    def to_reference_state(self, qpos, qvel, params) -> dict[str, np.ndarray]:
+        """The reference ``set_env_state`` dict for one of our states."""
+        raise NotImplementedError

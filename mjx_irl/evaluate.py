@@ -1,0 +1,274 @@
+"""Evaluate a policy on a task, in our MJX env or in the reference Gymnasium-Robotics env (sim-to-sim check).
+
+    python -m mjx_irl.evaluate POLICY --task hammer --episodes 100 [--backend mjx|mujoco] [--seed 0] [--json OUT]
+                               [--video OUT.mp4]
+
+POLICY is a policy npz in the DAPG-expert layout (``mjx_irl.rl.policy.save_policy_npz``; the released DAPG experts
+load directly) or an export directory holding ``policy.npz`` (``python -m mjx_irl.export``), whose ``spec.json`` must
+name ``--task`` and its observation/action sizes (else exit status 2). Both backends act with the mean action, run
+the DAPG v0 horizon, and count an episode as a success when the goal holds on more than 25 steps (pen: 20), as
+mj_envs' ``evaluate_success``. Returns are sums of the DAPG v0 dense reward.
+
+``--video OUT`` also renders one MJX episode (reset key ``split(PRNGKey(seed), 1)[0]``, mean actions) with MuJoCo's
+offscreen renderer (``mujoco.Renderer``; headless it needs EGL or OSMesa: ``MUJOCO_GL=egl`` is set when neither
+``MUJOCO_GL`` nor ``DISPLAY`` is), one frame per env step at real time. The frames go to OUT through imageio
+(.mp4 needs its ffmpeg or pyav plugin, .gif works with pillow); where imageio cannot write OUT, to a PNG sequence
+``<OUT without suffix>_frames/frame_00000.png, ...`` instead, and the program says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mjx_irl.demos import TASK_SIZES
+
+# The Adroit tasks (as mjx_irl.envs.TASKS; not imported from there, so that mujoco is first imported after
+# main has chosen the offscreen GL backend).
+TASKS = tuple(TASK_SIZES)
+VIDEO_SIZE = (640, 480)  # width, height: MuJoCo's default offscreen buffer (visual/global offwidth, offheight)
+VIDEO_CAMERA = "fixed"  # the camera all four shipped Adroit models define, facing the hand and the object
+
+
+def _policy_path(path: str | Path) -> Path:
+    path = Path(path)
+    if path.is_dir():
+        path = path / "policy.npz"
+    if not path.is_file():
+        raise FileNotFoundError(f"no policy at {path}")
+    return path
+
+
+def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0) -> dict:
+    """Success rate and v0 return of the mean-action policy over ``episodes`` MJX episodes (one batch)."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_irl.envs import make
+    from mjx_irl.rl.policy import load_policy_npz
+    from mjx_irl.rl.rollout import episode_success, success_min_steps
+    from mjx_irl.rl.rollout import rollout
+
+    env = make(task)
+    policy = load_policy_npz(_policy_path(policy_path))
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    run = jax.jit(lambda p, k: rollout(env, p, k, jax.random.PRNGKey(0), deterministic=True))
+    start = time.perf_counter()
+    traj = jax.block_until_ready(run(policy, keys))
+    seconds = time.perf_counter() - start
+    success = np.asarray(episode_success(traj.goal_achieved, success_min_steps(task)))
+    returns = np.asarray(jnp.sum(traj.rewards, axis=0))
+    return _summary("mjx", task, success, returns, seconds, finite=bool(np.all(np.isfinite(np.asarray(traj.obs)))))
+
+
+def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0) -> dict:
+    """The same on the reference CPU env, ``env.reset(seed=seed + i)`` for episode i."""
+    import jax
+
+    from mjx_irl.envs import make
+    from mjx_irl.envs.reference import make_reference, v0_reward
+    from mjx_irl.rl.policy import load_policy_npz, mean_action
+    from mjx_irl.rl.rollout import success_min_steps
+
+    horizon = make(task).episode_length
+    ref = make_reference(task)
+    policy = load_policy_npz(_policy_path(policy_path))
+    act = jax.jit(lambda o: mean_action(policy, o))
+    success, returns = [], []
+    start = time.perf_counter()
+    for episode in range(episodes):
+        obs, _ = ref.reset(seed=seed + episode)
+        goal_steps, total = 0, 0.0
+        for _ in range(horizon):
+            obs, reward, _, _, info = ref.step(np.asarray(act(obs.astype(np.float32)), np.float64))
+            total += v0_reward(task, ref, reward)
+            goal_steps += bool(info["success"])
+        success.append(goal_steps > success_min_steps(task))
+        returns.append(total)
+    seconds = time.perf_counter() - start
+    return _summary("mujoco", task, np.array(success), np.array(returns), seconds, finite=True)
+
+
+def _summary(backend, task, success, returns, seconds, finite) -> dict:
+    return {
+        "backend": backend,
+        "task": task,
+        "episodes": int(success.size),
+        "success_rate": float(success.mean()),
+        "return_mean": float(returns.mean()),
+        "return_std": float(returns.std()),
+        "seconds": round(seconds, 2),
+        "finite": finite,
+    }
+
+
+class RenderingUnavailable(RuntimeError):
+    """MuJoCo cannot render offscreen on this machine (no EGL/OSMesa context)."""
+
+
+def make_renderer(mj_model, width: int = VIDEO_SIZE[0], height: int = VIDEO_SIZE[1]):
+    """A ``mujoco.Renderer``; raises ``RenderingUnavailable`` (one-line reason) where no GL context can be made."""
+    import mujoco
+
+    try:
+        return mujoco.Renderer(mj_model, height, width)
+    except Exception as error:  # mujoco raises FatalError / RuntimeError / AttributeError depending on the backend
+        backend = os.environ.get("MUJOCO_GL", "glfw (default)")
+        reason = " ".join(str(error).split()) or type(error).__name__
+        raise RenderingUnavailable(f"offscreen rendering is unavailable here (MUJOCO_GL={backend}: {reason}); "
+                                   "try MUJOCO_GL=egl or MUJOCO_GL=osmesa") from None
+
+
+def episode_qpos(env, policy, key):
+    """One episode with the mean action: qpos (T + 1, nq) from the reset on, and the episode's task parameters."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_irl.rl.policy import mean_action
+
+    first = env.reset(key)
+
+    def step(state, _):
+        next_state = env.step(state, mean_action(policy, state.obs))
+        return next_state, next_state.data.qpos
+
+    _, qpos = jax.lax.scan(step, first, None, length=env.episode_length)
+    params = {k: v for k, v in first.info.items() if k not in ("truncation", "nan_action")}
+    return jnp.concatenate([first.data.qpos[None], qpos]), params
+
+
+def render_frames(env, renderer, qpos: np.ndarray, params: dict) -> np.ndarray:
+    """Frames (T, height, width, 3) uint8 of the states ``qpos`` (T, nq) of one episode of ``env``.
+
+    The episode's task parameters (board height, door frame position, ...) live in model fields
+    (``env.task_model``); they are copied into a copy of the renderer's model before rendering.
+    """
+    import copy
+
+    import mujoco
+
+    model = copy.deepcopy(env.mj_model)
+    task_model = env.task_model(params)
+    for name in ("body_pos", "body_quat", "site_pos"):
+        getattr(model, name)[:] = np.asarray(getattr(task_model, name))
+    data = mujoco.MjData(model)
+    frames = []
+    for q in np.asarray(qpos):
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        renderer.update_scene(data, camera=VIDEO_CAMERA)
+        frames.append(renderer.render().copy())
+    return np.stack(frames)
+
+
+def write_frames(frames: np.ndarray, out: str | Path, fps: float) -> tuple[Path, str | None]:
+    """Writes ``frames`` (T, H, W, 3) uint8 to ``out`` with imageio, else as a PNG sequence beside it.
+
+    Returns:
+      (what was written, None) or (the PNG folder, a one-line note why ``out`` itself was not written).
+    """
+    out = Path(out)
+    try:
+        import imageio
+
+        if out.suffix == ".gif":  # pillow's GIF writer takes a frame duration in ms, not fps
+            imageio.mimwrite(out, list(frames), duration=1000.0 / fps, loop=0)
+        else:
+            imageio.mimwrite(out, list(frames), fps=fps)
+        return out, None
+    except ImportError:
+        note = "imageio is not installed"
+    except (ValueError, OSError, RuntimeError) as error:  # no plugin for the format (e.g. .mp4 without ffmpeg)
+        note = f"imageio cannot write {out.suffix or out.name} here ({str(error).splitlines()[0]})"
+    from matplotlib.image import imsave
+
+    folder = out.with_name(f"{out.stem}_frames")
+    folder.mkdir(parents=True, exist_ok=True)
+    for index, frame in enumerate(frames):
+        imsave(folder / f"frame_{index:05d}.png", frame)
+    return folder, note
+
+
+def render_video(task: str, policy_path, out: str | Path, seed: int = 0) -> tuple[Path, str | None]:
+    """Renders one mean-action MJX episode of the policy (module docstring); returns ``write_frames``' result.
+
+    Raises:
+      RenderingUnavailable: before any simulation, when no offscreen GL context can be made.
+    """
+    import jax
+
+    from mjx_irl.envs import make
+    from mjx_irl.envs.hand import FRAME_SKIP
+    from mjx_irl.rl.policy import load_policy_npz
+
+    env = make(task)
+    renderer = make_renderer(env.mj_model)
+    policy = load_policy_npz(_policy_path(policy_path))
+    key = jax.random.split(jax.random.PRNGKey(seed), 1)[0]
+    qpos, params = jax.jit(lambda p, k: episode_qpos(env, p, k))(policy, key)
+    frames = render_frames(env, renderer, np.asarray(qpos), jax.device_get(params))
+    renderer.close()
+    return write_frames(frames, out, fps=1.0 / (env.mj_model.opt.timestep * FRAME_SKIP))
+
+
+def check_export_task(policy_path, task: str) -> None:
+    """For an export directory: raises ``export.ExportError`` unless its spec is for ``task`` and its sizes."""
+    from mjx_irl import export
+
+    path = Path(policy_path)
+    if path.is_dir() and (path / export.SPEC_FILE).exists():
+        export.check_spec(export.read_spec(path), task, *TASK_SIZES[task], where=path)
+
+
+def _error(message: str) -> int:
+    print(f"error: {' '.join(str(message).split())}", file=sys.stderr)
+    return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m mjx_irl.evaluate", description=__doc__.split("\n\n")[0])
+    parser.add_argument("policy", help="policy npz (DAPG layout) or an export directory holding policy.npz")
+    parser.add_argument("--task", required=True, choices=TASKS, help="Adroit task")
+    parser.add_argument("--episodes", type=int, default=100, help="episodes to run (default: 100)")
+    parser.add_argument("--backend", choices=("mjx", "mujoco"), default="mjx",
+                        help="mjx: our MJX env (default); mujoco: the reference Gymnasium-Robotics env on the CPU")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the episode resets (default: 0)")
+    parser.add_argument("--json", help="also write the result as JSON to this file")
+    parser.add_argument("--video", help="also render one MJX episode to this file (.mp4, .gif; see above)")
+    args = parser.parse_args(argv)
+    from mjx_irl.export import ExportError
+
+    try:
+        _policy_path(args.policy)
+        check_export_task(args.policy, args.task)
+    except (FileNotFoundError, ExportError) as e:
+        return _error(e)
+    if args.episodes < 1:
+        return _error("--episodes must be at least 1")
+    if args.video and "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+        os.environ["MUJOCO_GL"] = "egl"  # headless; takes effect only if mujoco is not imported yet
+    if args.video:
+        try:
+            written, note = render_video(args.task, args.policy, args.video, args.seed)
+        except RenderingUnavailable as e:
+            return _error(e)
+        print(f"video: {written}" + (f" (PNG frames: {note})" if note else ""))
+    fn = evaluate_mjx if args.backend == "mjx" else evaluate_reference
+    result = fn(args.task, args.policy, args.episodes, args.seed)
+    print(
+        f"{result['task']} [{result['backend']}] {result['episodes']} episodes: success {result['success_rate']:.0%}, "
+        f"return {result['return_mean']:.1f} ± {result['return_std']:.1f}"
+    )
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""Named run sizes for ``python -m mjx_irl.run --preset``: how many trajectories, iterations and checkpoints.
+
+A preset only sets how big a run is; the method's own hyperparameters keep the defaults cited in
+``train.TrainConfig`` and ``irl.IRLConfig``. Flags given on the command line (``--iterations``,
+``--num-envs``, ``--checkpoint-every``) override the preset's values.
+
+* ``paper``: the sizes of the paper's experiments (200 trajectories per iteration).
+* ``gpu``: larger batches for one big accelerator (more trajectories per iteration, same iterations).
+* ``cpu-smoke``: a run that finishes on 2 CPU cores within 10 minutes (MJX compilation included), to
+  check that everything works end to end; its numbers mean nothing.
+
+Sources cited below:
+  [Orbik code] github.com/Jendker/inverse_rl_dexterous_hand, ``configs/default.yaml`` and
+    ``configs/config/IRL.yaml``.
+  [findings] ../shared/notes/mjx-adroit-findings.md (MJX throughput measured on one H100).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+IRL_METHODS = ("ours", "ours-no-noise", "airl", "gail")
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """Overrides of the run size.
+
+    Attributes:
+      name: the ``--preset`` value.
+      num_trajectories: episodes collected per iteration (one per parallel env).
+      irl_iterations: training iterations of the IRL methods (ours, ours-no-noise, airl, gail).
+      rl_iterations: training iterations of the forward-RL methods (dapg, npg).
+      checkpoint_every: iterations between checkpoints (one is also written at the end).
+    """
+
+    name: str
+    num_trajectories: int
+    irl_iterations: int
+    rl_iterations: int
+    checkpoint_every: int
+
+    def iterations(self, method: str) -> int:
+        """The preset's iteration count for ``method``."""
+        return self.irl_iterations if method in IRL_METHODS else self.rl_iterations
+
+
+PAPER = Preset(
+    name="paper",
+    num_trajectories=200,  # [Orbik code] default.yaml train.num_traj: 200 (as the DAPG paper)
+    irl_iterations=200,  # [Orbik code] IRL.yaml train.steps: 200
+    rl_iterations=100,  # [Orbik code] default.yaml train.steps: 100 (hand_dapg dapg.txt rl_num_iter)
+    checkpoint_every=15,  # [Orbik code] default.yaml train.save_freq: 15
+)
+
+GPU = Preset(
+    name="gpu",
+    # [findings] MJX env throughput on one H100 grows up to a batch of ~4096 envs (90K steps/s) and then
+    # flattens (98.7K at 8192); the whole training step at this size is not measured yet.
+    num_trajectories=4096,
+    irl_iterations=200,  # as PAPER: [Orbik code] IRL.yaml train.steps
+    rl_iterations=100,  # as PAPER: [Orbik code] default.yaml train.steps
+    checkpoint_every=15,  # as PAPER: [Orbik code] default.yaml train.save_freq
+)
+
+CPU_SMOKE = Preset(
+    name="cpu-smoke",
+    # ours: measured on 2 shared CPU cores, door with 2 envs: ~100 s to compile the training step and ~4 s
+    # an iteration; 4 envs and 10 iterations keep a whole run (compilation included) well within 10 minutes.
+    num_trajectories=4,
+    irl_iterations=10,  # ours: see num_trajectories
+    rl_iterations=10,  # ours: see num_trajectories
+    checkpoint_every=5,  # ours: exercises a mid-run checkpoint and the final one
+)
+
+PRESETS: dict[str, Preset] = {preset.name: preset for preset in (PAPER, GPU, CPU_SMOKE)}
+
+
+def default_preset_name(backend: str) -> str:
+    """``paper`` on a GPU, else ``cpu-smoke`` (a paper-sized run would take days on a CPU)."""
+    return PAPER.name if backend == "gpu" else CPU_SMOKE.name

@@ -1,0 +1,1 @@
+"""Policy optimisation: Gaussian MLP policy, value baseline, GAE, NPG/DAPG, behaviour cloning, rollouts."""

@@ -1,0 +1,594 @@
+"""One jittable training iteration for every method, built from pure stages.
+
+``train_step`` = collect_stage -> reward stage -> advantage_stage -> value_stage -> policy_stage, with
+metrics from rollout_metrics. As in mjrl (``batch_reinforce``), advantages use the value function of
+before this iteration's fit. The reward stage decides what the policy optimises:
+  * NPG / DAPG: the env's engineered reward (``engineered_reward_stage``), or a swapped-in stage
+    (``make_train(..., reward_stage=...)``, which may keep its own state in ``TrainState.irl``);
+  * NPG / DAPG with ``fixed_reward``: a frozen learned reward (``fixed_reward_stage``; [Orbik] Table 1,
+    "learn from scratch on the fixed learned reward");
+  * the IRL methods ("ours", "ours-no-noise", "airl", "gail"): ``irl_reward_stage``, the reward learnt
+    alongside. The env reward is never seen by the policy there; it is only logged (``return_original``).
+
+The IRL iteration ([Orbik], following the authors' code where the paper is silent; sources are cited
+in ``mjx_irl/irl/config.py``): the policy starts from BC on the demos (``init_fn``); iteration k
+
+  1. collects ``num_trajectories`` episodes with sampled actions;
+  2. rewards them with the learned reward of the PREVIOUS discriminator fit, normalised,
+     r_k(s, a) = (g_{k-1}(s) - mu_{k-1}) / sigma_{k-1}   (AIRL state-only; f(s, a) / softplus(c(s, a)) for
+     the other discriminators) -- the authors' loop (their fork of mjrl ``train_agent``) runs the
+     policy updates of a main-loop step on the reward of the fit before it and fits afterwards;
+  3. if a fit is due, fits the discriminator on this rollout (+ noise samples for "ours") vs the expert
+     transitions and then steps the normaliser (``irl.state.update_irl``), with log pi(a|s) of the
+     policy that sampled the rollout (AIRL's D = exp(f) / (exp(f) + pi); the authors evaluate it after
+     the NPG step of the same iteration, one KL-bounded step later);
+  4. GAE -> value fit -> one plain NPG step. The IRL methods do not use the demos after BC (the authors
+     run their DAPG class with ``demo_paths=None`` unless ``use_DAPG``), except after
+     ``freeze_reward_at`` ("IRL into DAPG"): from that iteration on no fit happens and the step is DAPG,
+     its demo weight lambda0 lambda1^(k - freeze_reward_at) (mjrl's DAPG counts its own steps).
+
+When a fit is due: ``n(j) = irl.fit.policy_updates_per_fit(j)`` policy updates (1 ramping to 4) per fit,
+j = fits done so far (the authors' main-loop index, over which they ramp). A counter in the state
+(``IRLTrainState.updates_since_fit``) makes the last of every n(j) iterations a fit iteration; a
+``lax.cond`` keeps shapes fixed (under ``vmap`` it runs the fit on every iteration and selects).
+Deviation, for fixed shapes and a small state: a fit sees only its own iteration's rollout, where the
+authors pool the paths of all n(j) policy updates since the previous fit (a fit subsamples
+``minibatches_per_fit`` x 256 of them either way).
+
+Hyperparameters a sweep may trace (beta, omega: ``IRLHyperparams``) are stored in ``TrainState``:
+``jax.vmap(init_fn)(keys, hyperparams_batch)`` then ``jax.vmap(train_step)(states)``.
+
+Sources: [Orbik] Orbik, Agostini, Lee, "Inverse reinforcement learning for dexterous hand manipulation"
+(ICDL 2021) and their code github.com/Jendker/inverse_rl_dexterous_hand (+ their mjrl fork);
+[DAPG] Rajeswaran et al. 2018 and hand_dapg.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from mjx_irl.envs.types import Env
+from mjx_irl.irl.config import METHODS as IRL_METHODS
+from mjx_irl.irl.config import IRLConfig, IRLHyperparams
+from mjx_irl.irl.discriminator import (
+    DiscriminatorSpec,
+    Transitions,
+    demo_steps,
+    make_discriminator,
+    make_transitions,
+    unnormalized_reward,
+)
+from mjx_irl.irl.fit import policy_updates_per_fit
+from mjx_irl.irl.normalization import RewardNormState, normalize_reward, reward_std
+from mjx_irl.irl.state import IRLState, init_irl_state, update_irl
+from mjx_irl.rl.bc import BCConfig, behavior_cloning
+from mjx_irl.rl.gae import GAEConfig, generalized_advantage_estimation
+from mjx_irl.rl.npg import DAPGConfig, NPGConfig, dapg_demo_weight, npg_step
+from mjx_irl.rl.policy import PolicyConfig, PolicyParams, clip_log_std, init_policy, log_prob
+from mjx_irl.rl.rollout import Trajectory, rollout, success_min_steps, success_rate
+from mjx_irl.rl.value import ValueConfig, ValueState, fit_value, init_value, predict_value
+
+FORWARD_METHODS = ("dapg", "npg")
+METHODS = (*IRL_METHODS, *FORWARD_METHODS)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Static configuration of a run. ``irl`` None is replaced by ``IRLConfig.for_method(method)`` (the
+    paper's values) for an IRL method and by ``IRLConfig()`` (unused) for NPG/DAPG; an explicit ``irl``
+    of an IRL method must name the same method."""
+
+    task: str = "door"  # one of hammer, door, pen, relocate (or a test env's name)
+    # one of METHODS: the IRL methods ("ours", "ours-no-noise", "airl", "gail": see irl/config.py),
+    # "dapg" (BC + demo-augmented NPG) or "npg" (BC warm start only if demos are given)
+    method: str = "dapg"
+    num_trajectories: int = 200  # DAPG paper (Rajeswaran et al. 2018); hand_dapg dapg.txt rl_num_traj
+    iterations: int = 100  # hand_dapg dapg/examples/dapg.txt rl_num_iter
+    seed: int = 123  # hand_dapg dapg/examples/dapg.txt seed
+    policy: PolicyConfig = PolicyConfig()  # defaults cited in rl/policy.py
+    value: ValueConfig = ValueConfig()  # defaults cited in rl/value.py
+    gae: GAEConfig = GAEConfig()  # defaults cited in rl/gae.py
+    npg: NPGConfig = NPGConfig()  # defaults cited in rl/npg.py
+    bc: BCConfig = BCConfig()  # defaults cited in rl/bc.py
+    dapg: DAPGConfig = DAPGConfig()  # defaults cited in rl/npg.py
+    irl: IRLConfig | None = None  # defaults cited in irl/config.py; beta = reward_norm_step, omega = noise_sample_ratio
+    # IRL methods only: from this iteration on, no discriminator fits and DAPG on the frozen reward.
+    # None = fit throughout ([Orbik] Table 1 runs); [Orbik code] IRL_into_DAPG.yaml uses the step-90 reward.
+    freeze_reward_at: int | None = None
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.irl is None:
+            irl = IRLConfig.for_method(self.method) if self.method in IRL_METHODS else IRLConfig()
+            object.__setattr__(self, "irl", irl)
+        elif self.method in IRL_METHODS and self.irl.method != self.method:
+            raise ValueError(f"irl.method {self.irl.method!r} does not match method {self.method!r}; "
+                             "pass irl=IRLConfig.for_method(method, ...) or irl=None")
+        if self.freeze_reward_at is not None:
+            if self.method not in IRL_METHODS:
+                raise ValueError(f"freeze_reward_at needs an IRL method, got method {self.method!r}")
+            if self.freeze_reward_at < 1:
+                raise ValueError(f"freeze_reward_at must be >= 1 (or None), got {self.freeze_reward_at}")
+
+    @property
+    def is_irl(self) -> bool:
+        """Whether the reward is learnt alongside the policy."""
+        return self.method in IRL_METHODS
+
+
+@struct.dataclass
+class TrainState:
+    """Attributes:
+    policy: policy params; value: value params + Adam state; iteration: () int32 iterations done;
+    key: PRNG key of the next iteration; irl: ``IRLTrainState`` of an IRL method (None for NPG/DAPG, or
+    a swapped-in reward stage's own state); hyperparams: the traced IRL hyperparameters (beta, omega)
+    of this run (set for every method; only the IRL methods use them).
+    """
+
+    policy: PolicyParams
+    value: ValueState
+    iteration: jax.Array
+    key: jax.Array
+    irl: Any = None
+    hyperparams: IRLHyperparams | None = None
+
+
+# The FitMetrics of the most recent fit, carried in the state and reported on every iteration.
+FIT_METRIC_NAMES = {
+    "discriminator_loss": "loss",
+    "discriminator_final_loss": "final_loss",
+    "discriminator_updates": "num_updates",
+    "discriminator_accuracy_expert": "expert_accuracy",
+    "discriminator_accuracy_policy": "policy_accuracy",
+    "discriminator_accuracy_noise": "noise_accuracy",
+    "num_noise_samples": "num_noise_samples",
+}
+
+
+@struct.dataclass
+class IRLTrainState:
+    """What an IRL method carries besides the policy and value function.
+
+    Attributes:
+      reward: the discriminator, its Adam state, the reward normaliser and the noise buffer.
+      spec: the discriminator's static description (a pytree without leaves: it only fixes the treedef).
+      fits_done: () int32 discriminator fits so far (the index of the policy-update ramp).
+      updates_since_fit: () int32 policy iterations since the last fit.
+      last_fit: {name in FIT_METRIC_NAMES: () float32} of the most recent fit (zeros before the first).
+    """
+
+    reward: IRLState
+    spec: DiscriminatorSpec
+    fits_done: jax.Array
+    updates_since_fit: jax.Array
+    last_fit: dict[str, jax.Array]
+
+
+@struct.dataclass
+class FixedReward:
+    """A frozen learned reward: r(s, a) = (R(s, a) - mu) / sigma with R the discriminator's reward for the
+    policy (``discriminator.unnormalized_reward``) and mu, sigma of the normaliser.
+
+    Attributes:
+      spec: the discriminator's static description; ``spec.reward_feature_indices`` are the obs dims it sees.
+      discriminator_params: ``{"reward": ..., "shaping": ...}`` (the shaping h is not used by the reward).
+      reward_normalizer: mu, nu of the EMA normaliser (mu = 0, nu = 1: no normalisation).
+      reward_norm_min_variance: the floor of sigma^2 (``IRLConfig.reward_norm_min_variance``).
+    """
+
+    spec: DiscriminatorSpec
+    discriminator_params: Any
+    reward_normalizer: RewardNormState
+    reward_norm_min_variance: float = struct.field(pytree_node=False, default=1e-8)
+
+    @property
+    def reward_feature_indices(self) -> tuple[int, ...]:
+        return self.spec.reward_feature_indices
+
+
+def fixed_reward_value(fixed: FixedReward, obs: jax.Array, action: jax.Array) -> jax.Array:
+    """The reward the policy optimises: obs (..., obs_size), action (..., act_size) -> (...,)."""
+    raw = unnormalized_reward(fixed.spec, fixed.discriminator_params, obs, action)
+    return normalize_reward(fixed.reward_normalizer, raw, fixed.reward_norm_min_variance)
+
+
+def fixed_reward_from_irl_state(config: TrainConfig, state: TrainState | IRLTrainState) -> FixedReward:
+    """The current learned reward of an IRL run (a ``TrainState`` or its ``irl`` field), frozen."""
+    irl = state.irl if isinstance(state, TrainState) else state
+    if not isinstance(irl, IRLTrainState):
+        raise ValueError(f"not the state of an IRL run (method {config.method!r})")
+    return FixedReward(
+        spec=irl.spec,
+        discriminator_params=irl.reward.discriminator_params,
+        reward_normalizer=irl.reward.reward_normalizer,
+        reward_norm_min_variance=config.irl.reward_norm_min_variance,
+    )
+
+
+# (state, trajectory, key) -> (state, rewards (T, N), metrics): the reward the policy is optimised for.
+RewardStage = Callable[[TrainState, Trajectory, jax.Array], tuple[TrainState, jax.Array, dict[str, jax.Array]]]
+
+
+def _flatten_time_batch(x: jax.Array) -> jax.Array:
+    """(T, N, ...) -> (T * N, ...)."""
+    return x.reshape((-1,) + x.shape[2:])
+
+
+def demos_for_training(demoset: Any, horizon: int) -> dict[str, np.ndarray]:
+    """The ``demos`` dict of ``make_train`` from a ``demos.DemoSet``: all steps flat (BC / DAPG) plus the
+    trajectories padded to ``horizon`` (the discriminator's expert transitions)."""
+    flat = demoset.flat()
+    padded = demoset.padded(horizon)
+    return {
+        "observations": flat["observations"],
+        "actions": flat["actions"],
+        "padded_observations": np.asarray(padded.observations),
+        "padded_actions": np.asarray(padded.actions),
+        "padded_mask": np.asarray(padded.mask),
+    }
+
+
+def expert_transitions(demos: Mapping[str, jax.Array]) -> Transitions:
+    """Flat expert (s, a, s') of the padded demos, weight 0 on padding and on each demo's last step."""
+    obs, action, next_obs, valid = demo_steps(
+        demos["padded_observations"], demos["padded_actions"], demos["padded_mask"]
+    )
+    return make_transitions(obs, action, next_obs, weight=valid)
+
+
+def warm_start_stage(
+    config: TrainConfig, policy: PolicyParams, demos: Mapping[str, jax.Array], key: jax.Array
+) -> tuple[PolicyParams, dict[str, jax.Array]]:
+    """Behaviour cloning on the demos, then the log-std floor."""
+    policy, metrics = behavior_cloning(config.bc, policy, demos["observations"], demos["actions"], key)
+    return clip_log_std(policy, config.policy.min_log_std), metrics
+
+
+def collect_stage(config: TrainConfig, env: Env, policy: PolicyParams, key: jax.Array) -> Trajectory:
+    """num_trajectories fresh episodes with sampled actions."""
+    reset_key, action_key = jax.random.split(key)
+    return rollout(env, policy, jax.random.split(reset_key, config.num_trajectories), action_key)
+
+
+def default_reward_metrics() -> dict[str, jax.Array]:
+    """The reward-learning metrics of a method without reward learning: zeros, normaliser mu 0, sigma 1."""
+    metrics = {name: jnp.zeros((), jnp.float32) for name in FIT_METRIC_NAMES}
+    metrics.update(
+        discriminator_fitted=jnp.zeros((), jnp.float32),
+        discriminator_fits=jnp.zeros((), jnp.float32),
+        reward_norm_mean=jnp.zeros((), jnp.float32),
+        reward_norm_std=jnp.ones((), jnp.float32),
+    )
+    return metrics
+
+
+def engineered_reward_stage(
+    state: TrainState, trajectory: Trajectory, key: jax.Array
+) -> tuple[TrainState, jax.Array, dict[str, jax.Array]]:
+    """The env's own dense reward (NPG / DAPG); state and key are unused."""
+    del key
+    return state, trajectory.rewards, {}
+
+
+def fixed_reward_stage(
+    fixed: FixedReward, state: TrainState, trajectory: Trajectory, key: jax.Array
+) -> tuple[TrainState, jax.Array, dict[str, jax.Array]]:
+    """A frozen learned reward of (s_t, a_t); state and key are unused."""
+    del key
+    rewards = fixed_reward_value(fixed, trajectory.obs, trajectory.actions)
+    metrics = {
+        "reward_norm_mean": fixed.reward_normalizer.mean,
+        "reward_norm_std": reward_std(fixed.reward_normalizer, fixed.reward_norm_min_variance),
+    }
+    return state, rewards, metrics
+
+
+def discriminator_stage(
+    config: TrainConfig,
+    irl: IRLTrainState,
+    hyperparams: IRLHyperparams,
+    policy: PolicyParams,
+    trajectory: Trajectory,
+    expert: Transitions,
+    iteration: jax.Array,
+    key: jax.Array,
+) -> IRLTrainState:
+    """One discriminator fit (``update_irl``) on this rollout if one is due, else nothing.
+
+    Due when  updates_since_fit + 1 >= policy_updates_per_fit(fits_done)  and iteration < freeze_reward_at.
+    log pi(a|s) is that of ``policy``, the policy that sampled the rollout.
+    """
+    due = irl.updates_since_fit + 1 >= policy_updates_per_fit(config.irl, irl.fits_done)
+    if config.freeze_reward_at is not None:
+        due = due & (iteration < config.freeze_reward_at)
+
+    def fit(_):
+        reward, metrics = update_irl(
+            config.irl, irl.spec, hyperparams, irl.reward, key, expert,
+            trajectory.obs, trajectory.actions, trajectory.next_obs,
+            lambda obs, action: log_prob(policy, obs, action),
+        )
+        return reward, {name: jnp.asarray(metrics[field], jnp.float32) for name, field in FIT_METRIC_NAMES.items()}
+
+    reward, last_fit = jax.lax.cond(due, fit, lambda _: (irl.reward, irl.last_fit), None)
+    return irl.replace(
+        reward=reward,
+        fits_done=irl.fits_done + due.astype(jnp.int32),
+        updates_since_fit=jnp.where(due, 0, irl.updates_since_fit + 1).astype(jnp.int32),
+        last_fit=last_fit,
+    )
+
+
+def irl_reward_stage(
+    config: TrainConfig, expert: Transitions, state: TrainState, trajectory: Trajectory, key: jax.Array
+) -> tuple[TrainState, jax.Array, dict[str, jax.Array]]:
+    """The learned reward of the previous fit for this rollout, then this iteration's fit (module docstring)."""
+    irl = state.irl
+    rewards = fixed_reward_value(fixed_reward_from_irl_state(config, irl), trajectory.obs, trajectory.actions)
+    fits_before = irl.fits_done
+    irl = discriminator_stage(config, irl, state.hyperparams, state.policy, trajectory, expert, state.iteration, key)
+    normalizer = irl.reward.reward_normalizer
+    metrics = {
+        **irl.last_fit,
+        "discriminator_fitted": (irl.fits_done > fits_before).astype(jnp.float32),
+        "discriminator_fits": irl.fits_done.astype(jnp.float32),
+        "reward_norm_mean": normalizer.mean,
+        "reward_norm_std": reward_std(normalizer, config.irl.reward_norm_min_variance),
+    }
+    return state.replace(irl=irl), rewards, metrics
+
+
+def advantage_stage(
+    config: TrainConfig, value: ValueState, trajectory: Trajectory, rewards: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """GAE advantages (T, N) and the value targets (T, N) (lambda = value_target_lambda returns)."""
+    values = predict_value(config.value, value.params, trajectory.obs, trajectory.step)
+    next_values = predict_value(config.value, value.params, trajectory.next_obs, trajectory.step + 1)
+    def gae(gae_lambda):
+        return generalized_advantage_estimation(
+            rewards, values, next_values, trajectory.done, trajectory.truncation, config.gae.gamma, gae_lambda
+        )
+
+    advantages, _ = gae(config.gae.gae_lambda)
+    _, targets = gae(config.gae.value_target_lambda)
+    return advantages, targets
+
+
+def value_stage(
+    config: TrainConfig, value: ValueState, trajectory: Trajectory, targets: jax.Array, key: jax.Array
+) -> tuple[ValueState, dict[str, jax.Array]]:
+    """Fit the value function to this iteration's targets."""
+    obs, step, targets = map(_flatten_time_batch, (trajectory.obs, trajectory.step, targets))
+    return fit_value(config.value, value, obs, step, targets, key)
+
+
+def dapg_start(config: TrainConfig) -> int | None:
+    """The first iteration whose policy step is demo-augmented (DAPG), None if none is: 0 for "dapg",
+    ``freeze_reward_at`` for an IRL run frozen into DAPG; plain NPG for "npg" and the IRL methods."""
+    if config.method == "dapg":
+        return 0
+    return config.freeze_reward_at if config.is_irl else None
+
+
+def policy_stage(
+    config: TrainConfig,
+    policy: PolicyParams,
+    trajectory: Trajectory,
+    advantages: jax.Array,
+    demos: Mapping[str, jax.Array] | None,
+    iteration: jax.Array,
+) -> tuple[PolicyParams, dict[str, jax.Array]]:
+    """One NPG step, demo-augmented (DAPG, demo weight lambda0 lambda1^(k - dapg_start)) from iteration
+    ``dapg_start(config)`` on, then the log-std floor. ``demo_weight`` is 0 on plain NPG steps."""
+    obs, actions, advantages = map(_flatten_time_batch, (trajectory.obs, trajectory.actions, advantages))
+    start = dapg_start(config)
+
+    def npg(_):
+        new_policy, metrics = npg_step(config.npg, policy, obs, actions, advantages)
+        return new_policy, {**metrics, "demo_weight": jnp.zeros((), jnp.float32)}
+
+    def dapg(_):
+        demo_weight = dapg_demo_weight(config.dapg, iteration - start)
+        new_policy, metrics = npg_step(
+            config.npg, policy, obs, actions, advantages, demos["observations"], demos["actions"], demo_weight
+        )
+        return new_policy, {**metrics, "demo_weight": demo_weight}
+
+    if start is None:
+        policy, metrics = npg(None)
+    elif start == 0:
+        policy, metrics = dapg(None)
+    else:
+        policy, metrics = jax.lax.cond(iteration >= start, dapg, npg, None)
+    policy = clip_log_std(policy, config.policy.min_log_std)
+    return policy, {**metrics, "policy_log_std_mean": jnp.mean(policy.trainable["log_std"])}
+
+
+def rollout_metrics(config: TrainConfig, trajectory: Trajectory, rewards: jax.Array) -> dict[str, jax.Array]:
+    """Success rate (mj_envs criterion) and mean episode returns of the env reward (``return_original``,
+    the paper's table quantity) and of the reward optimised (``return_learned``; the env reward for
+    NPG/DAPG). ``return_env_*`` / ``return_optimised_mean`` are the older names of the same numbers."""
+    env_returns = jnp.sum(trajectory.rewards, axis=0)
+    optimised_return = jnp.mean(jnp.sum(rewards, axis=0))
+    return {
+        "success_rate": success_rate(trajectory.goal_achieved, success_min_steps(config.task)),
+        "return_original": jnp.mean(env_returns),
+        "return_original_std": jnp.std(env_returns),
+        "return_learned": optimised_return,
+        "return_env_mean": jnp.mean(env_returns),
+        "return_env_std": jnp.std(env_returns),
+        "return_optimised_mean": optimised_return,
+    }
+
+
+def nonfinite_indicator(*trees: Any) -> jax.Array:
+    """() float32: 1.0 if any floating-point leaf of ``trees`` holds a NaN or Inf, else 0.0."""
+    leaves = [leaf for leaf in jax.tree.leaves(trees) if jnp.issubdtype(jnp.result_type(leaf), jnp.inexact)]
+    finite = jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]).all() if leaves else jnp.bool_(True)
+    return 1.0 - finite.astype(jnp.float32)
+
+
+def _check_demos(config: TrainConfig, env: Env, demos: Mapping[str, Any] | None) -> dict[str, jax.Array] | None:
+    if demos is None:
+        if config.method == "dapg" or config.is_irl:
+            raise ValueError(f"method {config.method!r} needs demos")
+        return None
+    obs = jnp.asarray(demos["observations"], jnp.float32)
+    actions = jnp.asarray(demos["actions"], jnp.float32)
+    if obs.ndim != 2 or obs.shape[1] != env.observation_size:
+        raise ValueError(f"demo observations must be (M, {env.observation_size}), got {obs.shape}")
+    if actions.shape != (obs.shape[0], env.action_size):
+        raise ValueError(f"demo actions must be ({obs.shape[0]}, {env.action_size}), got {actions.shape}")
+    checked = {"observations": obs, "actions": actions}
+    if not config.is_irl:
+        return checked
+    missing = [k for k in ("padded_observations", "padded_actions", "padded_mask") if k not in demos]
+    if missing:
+        raise ValueError(f"method {config.method!r} needs the padded demo trajectories ({', '.join(missing)} "
+                         "missing); build the dict with train.demos_for_training")
+    padded_obs = jnp.asarray(demos["padded_observations"], jnp.float32)
+    padded_actions = jnp.asarray(demos["padded_actions"], jnp.float32)
+    mask = jnp.asarray(demos["padded_mask"], bool)
+    if padded_obs.ndim != 3 or padded_obs.shape[2] != env.observation_size or padded_obs.shape[1] < 2:
+        raise ValueError(f"padded demo observations must be (N, H >= 2, {env.observation_size}), "
+                         f"got {padded_obs.shape}")
+    if padded_actions.shape != padded_obs.shape[:2] + (env.action_size,) or mask.shape != padded_obs.shape[:2]:
+        raise ValueError(f"padded demo actions {padded_actions.shape} / mask {mask.shape} do not match the "
+                         f"padded observations {padded_obs.shape}")
+    if not bool(jnp.any(mask[:, 1:])):
+        raise ValueError("the padded demos hold no transition (every trajectory has fewer than 2 steps)")
+    return {**checked, "padded_observations": padded_obs, "padded_actions": padded_actions, "padded_mask": mask}
+
+
+def make_train(
+    config: TrainConfig,
+    env: Env,
+    demos: Mapping[str, Any] | None = None,
+    fixed_reward: FixedReward | None = None,
+    reward_stage: RewardStage = engineered_reward_stage,
+) -> tuple[
+    Callable[..., TrainState], Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]
+]:
+    """Build ``init_fn(key, hyperparams=None) -> TrainState`` and ``train_step(state) -> (state, metrics)``.
+
+    Both are pure and jit-/vmap-able: vmap ``init_fn`` over keys (and ``IRLHyperparams`` with batched
+    leaves) and ``train_step`` over the states for independent seeds / a hyperparameter sweep.
+    ``train_step`` is one policy iteration (module docstring); its metrics are a flat dict of () arrays
+    with the same keys for every method (zeros for what a method lacks, e.g. discriminator metrics of
+    NPG/DAPG), among them ``success_rate``, ``return_original``, ``return_learned``, the last fit's
+    ``discriminator_loss`` / ``discriminator_accuracy_{expert,policy,noise}`` (with
+    ``discriminator_fitted`` 1.0 on iterations that fitted), ``reward_norm_mean`` / ``reward_norm_std``,
+    ``policy_kl``, ``value_loss`` (MSE of the fitted value function on this iteration's targets),
+    ``nonfinite`` (1.0 if a NaN/Inf appeared in the rollout, rewards, losses or the new params) and
+    ``iteration`` (int32 index of this iteration).
+
+    Args:
+      demos: None, or a dict of float32 arrays (``demos_for_training`` builds it from a ``DemoSet``):
+        ``observations`` (M, obs_dim), ``actions`` (M, act_dim): all demo steps flat, for the BC warm
+        start of ``init_fn`` (whenever demos are given) and the DAPG term; and, needed by the IRL
+        methods, ``padded_observations`` (N, H, obs_dim), ``padded_actions`` (N, H, act_dim),
+        ``padded_mask`` (N, H) bool (``DemoSet.padded(H)``): the discriminator's expert transitions.
+        Required by "dapg" and the IRL methods.
+      fixed_reward: NPG/DAPG only: optimise this frozen learned reward instead of the env's.
+      reward_stage: NPG/DAPG only: the reward the policy optimises (default: the env's engineered reward).
+
+    ``init_fn``'s ``hyperparams`` None means ``IRLHyperparams.from_config(config.irl)``.
+    """
+    demos = _check_demos(config, env, demos)
+    if config.is_irl and (fixed_reward is not None or reward_stage is not engineered_reward_stage):
+        raise ValueError(f"method {config.method!r} learns its reward: fixed_reward / reward_stage are for npg/dapg")
+    if fixed_reward is not None:
+        if reward_stage is not engineered_reward_stage:
+            raise ValueError("give either fixed_reward or reward_stage, not both")
+        indices = fixed_reward.reward_feature_indices
+        if not indices or max(indices) >= env.observation_size:
+            raise ValueError(f"fixed reward sees obs dims {indices}, not all in a {env.observation_size}-dim obs")
+        reward_stage = functools.partial(fixed_reward_stage, fixed_reward)
+    spec = expert = expert_steps = None
+    if config.is_irl:
+        spec = make_discriminator(config.irl, env.observation_size, env.task_feature_indices)
+        expert = expert_transitions(demos)
+        expert_steps = demo_steps(demos["padded_observations"], demos["padded_actions"], demos["padded_mask"])
+        reward_stage = functools.partial(irl_reward_stage, config, expert)
+
+    def init_fn(key: jax.Array, hyperparams: IRLHyperparams | None = None) -> TrainState:
+        policy_key, value_key, bc_key, irl_key, state_key = jax.random.split(key, 5)
+        policy = init_policy(config.policy, policy_key, env.observation_size, env.action_size)
+        if demos is not None:
+            policy, _ = warm_start_stage(config, policy, demos, bc_key)
+        value = init_value(config.value, value_key, env.observation_size)
+        if hyperparams is None:
+            hyperparams = IRLHyperparams.from_config(config.irl)
+        hyperparams = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), hyperparams)
+        irl = None
+        if config.is_irl:
+            reward = init_irl_state(config.irl, spec, irl_key, env.observation_size, env.action_size,
+                                    env.episode_length, expert_steps)
+            irl = IRLTrainState(
+                reward=reward,
+                spec=spec,
+                fits_done=jnp.zeros((), jnp.int32),
+                updates_since_fit=jnp.zeros((), jnp.int32),
+                last_fit={name: jnp.zeros((), jnp.float32) for name in FIT_METRIC_NAMES},
+            )
+        return TrainState(policy=policy, value=value, iteration=jnp.zeros((), jnp.int32), key=state_key,
+                          irl=irl, hyperparams=hyperparams)
+
+    def train_step(state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        next_key, collect_key, reward_key, value_key = jax.random.split(state.key, 4)
+        trajectory = collect_stage(config, env, state.policy, collect_key)
+        state, rewards, reward_metrics = reward_stage(state, trajectory, reward_key)
+        advantages, targets = advantage_stage(config, state.value, trajectory, rewards)
+        value, value_metrics = value_stage(config, state.value, trajectory, targets, value_key)
+        policy, policy_metrics = policy_stage(config, state.policy, trajectory, advantages, demos, state.iteration)
+        new_state = state.replace(policy=policy, value=value, iteration=state.iteration + 1, key=next_key)
+        metrics = {
+            **rollout_metrics(config, trajectory, rewards),
+            **default_reward_metrics(),
+            **reward_metrics,
+            **value_metrics,
+            **policy_metrics,
+            "policy_kl": policy_metrics["mean_kl"],
+            "value_loss": value_metrics["value_mse_after"],
+        }
+        metrics["nonfinite"] = nonfinite_indicator(
+            trajectory, rewards, new_state.policy, new_state.value, new_state.irl, metrics
+        )
+        metrics["iteration"] = state.iteration
+        return new_state, metrics
+
+    return init_fn, train_step
+
+
+def train(
+    config: TrainConfig,
+    env: Env,
+    demos: Mapping[str, Any] | None = None,
+    log_fn: Callable[[int, dict[str, float]], None] | None = None,
+    initial_state: TrainState | None = None,
+    fixed_reward: FixedReward | None = None,
+) -> tuple[TrainState, dict[str, np.ndarray]]:
+    """Host loop: ``config.iterations`` jitted steps from ``initial_state`` (default: init from ``config.seed``).
+
+    Returns the final state and the metrics stacked over iterations ({name: (iterations,)}).
+    """
+    init_fn, train_step = make_train(config, env, demos, fixed_reward=fixed_reward)
+    state = jax.jit(init_fn)(jax.random.PRNGKey(config.seed)) if initial_state is None else initial_state
+    step_fn = jax.jit(train_step)
+    history: list[dict[str, float]] = []
+    for iteration in range(config.iterations):
+        state, metrics = step_fn(state)
+        metrics = {name: float(value) for name, value in jax.device_get(metrics).items()}
+        history.append(metrics)
+        if log_fn is not None:
+            log_fn(iteration, metrics)
+    stacked = {name: np.asarray([m[name] for m in history]) for name in history[0]} if history else {}
+    return state, stacked

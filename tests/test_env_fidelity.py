@@ -1,0 +1,153 @@
+"""Our MJX Adroit tasks against the reference Gymnasium-Robotics envs (CPU).
+
+Per task, one compile of each jitted function for the whole module (MJX compiles slowly on 2 CPU cores).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_irl.envs import TASKS, make
+from mjx_irl.envs.reference import evaluate_at_state, make_reference, set_state, v0_reward
+
+NUM_RESET_STATES = 5
+NUM_RANDOM_STATES = 15  # 20 states per task in all
+# One env step (5 substeps) from identical states and actions: joint-position differences, ours vs the reference.
+# They come from float32 vs float64, 4/12 vs 20/50 Newton/line-search iterations, no noslip (MJX has none), and
+# contact geometry: the table is a plane (a capsule driven deep into it touches at both ends, where the shipped box
+# reports one point), cylinders replaced by boxes, capsules and prisms. Most states agree closely; the worst are
+# states where random actions press several fingers into the table or into each other. Measured on CPU, 2026-12-13
+# (experiments/RESULTS.md); bounds are about 2x those measurements. Relocate's worst state has four fingers 0.7-2 cm
+# deep in the table: 4 Newton iterations do not converge there (0.69 rad; 8 or more iterations: 0.10 rad).
+ONE_STEP_MEDIAN_BOUND = 2e-3  # rad or m, median over the 20 states
+ONE_STEP_CLOSE = 1e-2  # all states but at most one agree within this
+ONE_STEP_WORST_BOUND = {"hammer": 1e-2, "door": 6e-2, "pen": 3e-2, "relocate": 1.0}
+
+
+@functools.cache
+def _pair(task):
+    env = make(task)
+    ref = make_reference(task)
+
+    @jax.jit
+    def evaluate(qpos, qvel, params):
+        return env.observe(env.make_data(qpos, qvel, params), params)
+
+    @jax.jit
+    def one_step(qpos, qvel, params, action):
+        return env.step(env.init_state(qpos, qvel, params), action)
+
+    return env, ref, evaluate, one_step
+
+
+@functools.cache
+def _states(task):
+    """20 reference env states: resets, and states reached by random actions (with the actions that follow)."""
+    env, ref, _, _ = _pair(task)
+    rng = np.random.default_rng(0)
+    states, actions = [], []
+    for seed in range(NUM_RESET_STATES):
+        ref.reset(seed=seed)
+        states.append(ref.get_env_state())
+        actions.append(rng.uniform(-1, 1, env.action_size).astype(np.float32))
+    ref.reset(seed=100)
+    while len(states) < NUM_RESET_STATES + NUM_RANDOM_STATES:
+        for _ in range(7):
+            ref.step(rng.uniform(-1, 1, env.action_size).astype(np.float32))
+        states.append(ref.get_env_state())
+        actions.append(rng.uniform(-1, 1, env.action_size).astype(np.float32))
+    return states, actions
+
+
+def _ours(env, state):
+    qpos, qvel, params = env.from_reference_state(state)
+    return jnp.asarray(qpos, jnp.float32), jnp.asarray(qvel, jnp.float32), jax.tree.map(jnp.asarray, params)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_same_state_same_observation_reward_and_success(task):
+    env, ref, evaluate, _ = _pair(task)
+    states, _ = _states(task)
+    for i, state in enumerate(states):
+        ref_obs, ref_reward, ref_goal = evaluate_at_state(task, ref, state)
+        obs, reward, goal = evaluate(*_ours(env, state))
+        assert obs.shape == ref_obs.shape == (env.observation_size,)
+        np.testing.assert_allclose(np.asarray(obs), ref_obs, rtol=1e-5, atol=2e-5, err_msg=f"{task} state {i}")
+        np.testing.assert_allclose(float(reward), ref_reward, rtol=1e-5, atol=1e-4, err_msg=f"{task} state {i}")
+        assert bool(goal) == ref_goal, f"{task} state {i}"
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_one_step_same_physics(task, record_property):
+    env, ref, _, one_step = _pair(task)
+    states, actions = _states(task)
+    diffs = []
+    for state, action in zip(states, actions):
+        set_state(ref, state)
+        _, v1_reward, _, _, _ = ref.step(action)
+        ours = one_step(*_ours(env, state), jnp.asarray(action))
+        diffs.append(float(np.max(np.abs(np.asarray(ours.data.qpos) - ref.data.qpos))))
+        assert np.isfinite(v0_reward(task, ref, v1_reward))
+    median, worst = float(np.median(diffs)), max(diffs)
+    record_property(f"{task}_one_step_qpos_diff_median", median)
+    record_property(f"{task}_one_step_qpos_diff_worst", worst)
+    print(f"{task}: one-step joint-position difference: median {median:.2e}, worst {worst:.2e}, "
+          f"sorted {np.round(sorted(diffs), 5).tolist()}")
+    assert median < ONE_STEP_MEDIAN_BOUND
+    assert sum(d > ONE_STEP_CLOSE for d in diffs) <= 1
+    assert worst < ONE_STEP_WORST_BOUND[task]
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_reset_distribution_matches_reference(task):
+    """The randomised task parameters span the same ranges as the reference's resets."""
+    env, ref, _, _ = _pair(task)
+    keys = jax.random.split(jax.random.PRNGKey(1), 400)
+    params = jax.vmap(env.sample_params)(keys)
+    ref_params = []
+    for seed in range(400):
+        ref.reset(seed=seed)
+        _, _, p = env.from_reference_state(ref.get_env_state())
+        ref_params.append(p)
+    for name in params:
+        ours = np.asarray(params[name]).reshape(400, -1)
+        theirs = np.stack([np.asarray(p[name]).ravel() for p in ref_params])
+        spread = np.maximum(theirs.max(0) - theirs.min(0), 1e-6)
+        # Same support: both samples' extremes agree to a few percent of the range (400 uniform draws land within
+        # ~1 % of the true endpoints with high probability), and constant components stay constant.
+        np.testing.assert_allclose(ours.min(0), theirs.min(0), atol=0.03 * spread.max() + 1e-6, err_msg=name)
+        np.testing.assert_allclose(ours.max(0), theirs.max(0), atol=0.03 * spread.max() + 1e-6, err_msg=name)
+        np.testing.assert_allclose(ours.mean(0), theirs.mean(0), atol=0.1 * spread.max() + 1e-6, err_msg=name)
+
+
+def test_unknown_task_lists_the_four():
+    with pytest.raises(ValueError, match="hammer, door, pen, relocate"):
+        make("hamer")
+
+
+def test_bad_actions():
+    env, _, _, _ = _pair("relocate")
+    state = env.reset(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match=r"shape \(30,\)"):
+        env.step(state, jnp.zeros(29))
+    with pytest.raises(ValueError, match=r"shape \(30,\)"):
+        env.step(state, jnp.zeros((2, 30)))
+    with pytest.raises(TypeError, match="floating"):
+        env.step(state, jnp.zeros(30, jnp.int32))
+    # NaN entries are replaced by the actuator mid-range (action 0) and flagged; the state stays finite and equals
+    # the step with those entries set to 0.
+    _, _, _, one_step = _pair("relocate")
+    qpos, qvel = env.initial_qpos_qvel(state.info)
+    params = {k: state.info[k] for k in ("obj_pos", "target_pos")}
+    action = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, 30), jnp.float32)
+    nan_action = action.at[3].set(jnp.nan)
+    out_nan = one_step(qpos, qvel, params, nan_action)
+    out_zero = one_step(qpos, qvel, params, action.at[3].set(0.0))
+    assert bool(out_nan.info["nan_action"]) and not bool(out_zero.info["nan_action"])
+    assert np.all(np.isfinite(np.asarray(out_nan.data.qpos)))
+    np.testing.assert_array_equal(np.asarray(out_nan.data.qpos), np.asarray(out_zero.data.qpos))

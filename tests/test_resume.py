@@ -1,0 +1,175 @@
+"""Resume: a stopped or SIGKILLed run, resumed, equals the uninterrupted run bit for bit (CPU); sweeps are
+vmapped members whose results equal separate runs, chunked with padding, summarised over seeds.
+
+All runs are the paper's method ("ours") on the hidden point-mass task at 4 envs, so the modules share one
+compiled training step through the persistent compilation cache.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_irl import checkpoint, run, runlog
+from test_run_cli import TINY, cache_env, call, point_mass_demos
+
+ITERATIONS = 4
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    return point_mass_demos(tmp_path_factory.mktemp("demos") / "point_mass.npz")
+
+
+def ours(demos, out, *extra):
+    return TINY + ["--demos", demos, "--checkpoint-every", "1", "--out", out, *extra]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory, demos):
+    """An uninterrupted run of ITERATIONS iterations (the reference of the resume tests)."""
+    out = tmp_path_factory.mktemp("runs") / "uninterrupted"
+    status = run.main([str(a) for a in ours(demos, out, "--iterations", ITERATIONS)])
+    assert status == 0
+    return out
+
+
+def jsonl_rows(run_dir: Path) -> list[str]:
+    return (run_dir / "metrics.jsonl").read_text().splitlines()
+
+
+def final_state(run_dir: Path):
+    """The newest checkpoint's state, restored with the template of the run's own trainer."""
+    options, saved = run.load_run_config(run_dir)
+    trainer = run.build_trainer(options, run.load_demo_set(options), None, saved["chunk_size"])
+    return checkpoint.restore_latest(run_dir / "checkpoints", trainer.state_template())
+
+
+def assert_same_state(a, b):
+    assert a.step == b.step
+    leaves_a, tree_a = jax.tree_util.tree_flatten(a.state)
+    leaves_b, tree_b = jax.tree_util.tree_flatten(b.state)
+    assert tree_a == tree_b
+    for x, y in zip(leaves_a, leaves_b):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_stop_and_resume_equals_the_uninterrupted_run_bit_for_bit(tmp_path, demos, uninterrupted, capsys):
+    out = tmp_path / "stopped"
+    status, _, _ = call(ours(demos, out, "--iterations", 2), capsys)
+    assert status == 0 and len(jsonl_rows(out)) == 2
+    status, stdout, _ = call(["--resume", "--out", out, "--iterations", ITERATIONS], capsys)
+    assert status == 0 and f"resuming {out} from iteration 2" in stdout
+    # Every metric of every iteration, as written (JSON floats round-trip float32 exactly).
+    assert jsonl_rows(out) == jsonl_rows(uninterrupted)
+    assert_same_state(final_state(out), final_state(uninterrupted))
+    assert json.loads((out / "config.json").read_text())["options"]["iterations"] == ITERATIONS
+    # A run that is done resumes to nothing new and still reports.
+    status, stdout, _ = call(["--resume", "--out", out], capsys)
+    assert status == 0 and f"after {ITERATIONS} iterations: success rate" in stdout
+    assert jsonl_rows(out) == jsonl_rows(uninterrupted)
+
+
+def test_sigkill_mid_run_then_resume_equals_the_uninterrupted_run(tmp_path, demos, uninterrupted, capsys):
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "mjx_irl.run", *map(str, ours(demos, out, "--iterations", ITERATIONS)),
+               "--sleep-per-iteration", "2"]
+    process = subprocess.Popen(command, env=cache_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 300
+        while not (out / "checkpoints" / "step_00000002" / "manifest.json").exists():
+            assert process.poll() is None, process.stderr.read().decode()[-2000:]
+            assert time.monotonic() < deadline, "no checkpoint within 300 s"
+            time.sleep(0.1)
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+        process.stderr.close()
+    assert process.returncode == -signal.SIGKILL
+    assert not (out / "checkpoints" / f"step_{ITERATIONS:08d}").exists()  # it really died mid-run
+    status, _, _ = call(["--resume", "--out", out], capsys)
+    assert status == 0
+    assert jsonl_rows(out) == jsonl_rows(uninterrupted)
+    assert_same_state(final_state(out), final_state(uninterrupted))
+
+
+# --------------------------------------------------------------------------------------------------
+# sweeps
+
+
+BETAS, SEEDS = (0.0, 0.5), (0, 1)
+COMPARED = ("success_rate", "return_original", "return_learned", "discriminator_loss",
+            "discriminator_accuracy_expert", "discriminator_accuracy_policy", "discriminator_accuracy_noise",
+            "reward_norm_mean", "reward_norm_std", "policy_kl", "value_loss", "num_noise_samples")
+SWEEP_ITERATIONS = 2
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory, demos):
+    """beta in BETAS x seeds SEEDS = 4 members in chunks of 3 (the second chunk padded), one compiled step."""
+    out = tmp_path_factory.mktemp("runs") / "sweep"
+    status = run.main([str(a) for a in ours(demos, out, "--iterations", SWEEP_ITERATIONS, "--sweep",
+                                            "beta=" + ",".join(map(str, BETAS)), "--seeds", "0-1",
+                                            "--sweep-chunk", "3")])
+    assert status == 0
+    return out
+
+
+def test_sweep_members_equal_separate_runs_and_the_table_summarises_seeds(tmp_path, demos, sweep, capsys):
+    config = json.loads((sweep / "config.json").read_text())
+    assert config["chunk_size"] == 3 and len(config["members"]) == 4
+    rows = runlog.read_metrics(sweep / "metrics.jsonl")
+    assert [(r["iteration"], r["config"], r["seed"]) for r in rows] == [
+        (i, f"beta={beta!r}", seed) for i in range(SWEEP_ITERATIONS) for beta in BETAS for seed in SEEDS]
+    by_member = {(r["iteration"], r["config"], r["seed"]): r for r in rows}
+    # beta really differs between members: the normaliser moves only with beta > 0.
+    assert by_member[(0, "beta=0.0", 0)]["reward_norm_mean"] == 0.0
+    assert by_member[(0, "beta=0.5", 0)]["reward_norm_mean"] != 0.0
+
+    for beta in BETAS:
+        for seed in SEEDS:
+            out = tmp_path / f"beta{beta}-seed{seed}"
+            status, _, _ = call(ours(demos, out, "--iterations", SWEEP_ITERATIONS, "--beta", beta, "--seed", seed),
+                                capsys)
+            assert status == 0
+            for single in runlog.read_metrics(out / "metrics.jsonl"):
+                member = by_member[(single["iteration"], f"beta={beta!r}", seed)]
+                # Iteration 0 starts from the same state: the vmapped and the unbatched program agree to
+                # rounding. Later, their rounding differences have passed through an NPG step whose direction,
+                # with 200 samples for ~1.4K policy weights (a rank-deficient Fisher, CG residual ~1e-2), is
+                # sensitive to them (measured: ~3e-3 relative in the KL after one step), and accuracies may
+                # flip a sample (1/392 of the expert set).
+                rtol, atol = (1e-5, 1e-6) if single["iteration"] == 0 else (2e-2, 1e-2)
+                for name in COMPARED:
+                    np.testing.assert_allclose(member[name], single[name], rtol=rtol, atol=atol, err_msg=name)
+
+    # The table: mean and (population) std over the seeds of each configuration's final values.
+    table = (sweep / "plots" / "summary.csv").read_text().splitlines()
+    assert table[0] == "configuration,n_seeds,success_rate_mean,success_rate_std,return_original_mean,return_original_std"
+    for line, beta in zip(table[1:], BETAS):
+        finals = [by_member[(SWEEP_ITERATIONS - 1, f"beta={beta!r}", s)]["return_original"] for s in SEEDS]
+        cells = line.rsplit(",", 5)
+        assert cells[0] == f'"beta={beta!r}"' and cells[1] == "2"
+        np.testing.assert_allclose([float(cells[4]), float(cells[5])], [np.mean(finals), np.std(finals)], rtol=1e-6)
+    assert (sweep / "plots" / "summary.md").is_file() and (sweep / "plots" / "sweep.png").stat().st_size > 0
+
+
+def test_sweep_resume_equals_the_uninterrupted_sweep(tmp_path, demos, sweep, capsys):
+    out = tmp_path / "sweep"
+    argv = ours(demos, out, "--sweep", "beta=" + ",".join(map(str, BETAS)), "--seeds", "0-1", "--sweep-chunk", "3")
+    status, _, _ = call(argv + ["--iterations", 1], capsys)
+    assert status == 0
+    status, _, _ = call(["--resume", "--out", out, "--iterations", SWEEP_ITERATIONS], capsys)
+    assert status == 0
+    assert jsonl_rows(out) == jsonl_rows(sweep)

@@ -1,0 +1,342 @@
+"""``python -m mjx_irl.run``: bad input (exit 2, one line, nothing written), a real Adroit run and its resume,
+divergence (exit 3, last good checkpoint kept), and the host-loop helpers.
+
+Fast runs use the hidden ``--task point_mass`` (the pure-JAX toy env); one test runs the real CLI on door
+(the shared human demonstrations) at 2 envs, as a subprocess. ``point_mass_demos`` is shared by
+test_resume.py and test_export.py: the demonstrations are compiled into the training step as constants, so
+identical files let every module hit the persistent compilation cache (tests/conftest.py).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_irl import cli, run, runlog, train
+from mjx_irl.demos import DemoSet, save_demos
+from mjx_irl.envs.point_mass import PointMass
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SHARED = REPO_ROOT.parent / "shared"
+DOOR_DEMOS = SHARED / "demos" / "dapg_human" / "door.npz"
+TINY = ["--task", "point_mass", "--num-envs", "4"]  # every point-mass run of the three modules
+
+
+def point_mass_demos(path: Path) -> Path:
+    """8 episodes of a PD controller towards the target (the same file every time)."""
+    env = PointMass()
+
+    def episode(key):
+        def one_step(state, _):
+            action = jnp.clip(2.0 * (state.obs[4:] - state.obs[:2]) - state.obs[2:4], -1.0, 1.0)
+            return env.step(state, action), (state.obs, action)
+
+        _, (obs, actions) = jax.lax.scan(one_step, env.reset(key), None, length=env.episode_length)
+        return obs, actions
+
+    obs, actions = jax.jit(jax.vmap(episode))(jax.random.split(jax.random.PRNGKey(100), 8))
+    demos = DemoSet([np.asarray(o) for o in obs], [np.asarray(a) for a in actions],
+                    metadata={"task": "point_mass", "source": "PD controller (tests)"})
+    save_demos(path, demos, overwrite=True)
+    return path
+
+
+def call(argv, capsys, module=run):
+    """Runs ``module.main(argv)`` in process; returns (exit status, stdout, stderr)."""
+    try:
+        status = module.main([str(a) for a in argv])
+    except SystemExit as exit_info:
+        status = exit_info.code
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+def cache_env() -> dict[str, str]:
+    """The environment of a subprocess that shares this session's persistent compilation cache."""
+    return {**os.environ, "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir,
+            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "2"}
+
+
+def assert_one_error_line(stderr: str, *fragments: str) -> None:
+    assert stderr.startswith("error: ") and stderr.count("\n") == 1 and "Traceback" not in stderr, repr(stderr)
+    for fragment in fragments:
+        assert fragment in stderr, (fragment, stderr)
+
+
+@pytest.fixture(scope="module")
+def pm_demos(tmp_path_factory):
+    return point_mass_demos(tmp_path_factory.mktemp("demos") / "point_mass.npz")
+
+
+# --------------------------------------------------------------------------------------------------
+# --help
+
+
+def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "2000")  # no line wrapping inside the fragments below
+    status, out, _ = call(["--help"], capsys)
+    assert status == 0
+    text = " ".join(out.split())
+    for flag in ("--task", "--method", "--beta", "--omega", "--mask", "--seed", "--seeds", "--iterations",
+                 "--num-envs", "--demos", "--out", "--resume", "--overwrite", "--checkpoint-every",
+                 "--fixed-reward", "--sweep", "--preset", "--sweep-chunk"):
+        assert flag in text, flag
+    # the defaults, with where they come from
+    for fragment in ("Default 0.0 (authors' code, IRL.yaml normalization_lr)", "Default 0.2 (Orbik et al.",
+                     "Default 123 (hand_dapg dapg.txt)", "ours (default; Orbik et al. 2021",
+                     "Default assets/demos/<task>.npz", "Default runs/<task>-<method>-<YYYYmmdd-HHMMSS>",
+                     "200 trajectories/iteration and 200 iterations", "paper on a GPU, else cpu-smoke"):
+        assert fragment in text, fragment
+    assert "point_mass" not in text and "sleep" not in text  # the test hooks stay hidden
+
+
+# --------------------------------------------------------------------------------------------------
+# bad input: exit 2, one line on stderr, nothing written
+
+
+def _write_npz(path: Path, **arrays) -> Path:
+    np.savez(path, **arrays)
+    return path
+
+
+def _bad_demo_files(tmp: Path, good: Path) -> dict[str, Path]:
+    with np.load(good) as archive:
+        arrays = {key: archive[key] for key in archive.files}
+    nan_obs = arrays["traj0/observations"].copy()
+    nan_obs[3, 1] = np.nan
+    (tmp / "empty.npz").write_bytes(b"")
+    (tmp / "text.npz").write_text("observations, actions\n")
+    return {
+        "missing": tmp / "missing.npz",
+        "empty": tmp / "empty.npz",
+        "not_npz": tmp / "text.npz",
+        "pickle": _write_npz(tmp / "pickle.npz", **{**arrays, "traj0/observations": np.array([{"a": 1}], object)}),
+        "nonfinite": _write_npz(tmp / "nan.npz", **{**arrays, "traj0/observations": nan_obs}),
+    }
+
+
+@pytest.fixture(scope="module")
+def fake_point_mass_export(tmp_path_factory):
+    """An export (untrained policy and reward) for the point mass, to hand to a run on another task."""
+    from mjx_irl import export
+    from mjx_irl.irl.config import IRLConfig
+    from mjx_irl.irl.discriminator import init_discriminator_params, make_discriminator
+    from mjx_irl.irl.normalization import init_reward_normalizer
+    from mjx_irl.rl.policy import PolicyConfig, init_policy
+
+    env = PointMass()
+    spec = make_discriminator(IRLConfig(), env.observation_size, env.task_feature_indices)
+    reward = train.FixedReward(spec, init_discriminator_params(spec, jax.random.PRNGKey(1), env.action_size),
+                               init_reward_normalizer())
+    policy = init_policy(PolicyConfig(), jax.random.PRNGKey(0), env.observation_size, env.action_size)
+    return export.write_export(tmp_path_factory.mktemp("export") / "pm", policy, reward, task="point_mass",
+                               method="ours", episode_length=env.episode_length)
+
+
+def _run_dir_without_checkpoint(tmp: Path, pm_demos: Path) -> Path:
+    """A run directory as a run leaves it when killed before its first checkpoint."""
+    parser = run.build_parser()
+    options = run.resolve_options(parser.parse_args(TINY + ["--method", "npg", "--out", str(tmp / "r")]), None, "cpu")
+    trainer = run.build_trainer(options, None, None, None)
+    run_dir = runlog.prepare_run_dir(tmp / "r")
+    runlog.write_config(run_dir, trainer.config)
+    return run_dir.path
+
+
+BAD_INPUT = [
+    # (name, argv after the task flags, fragments of the message)
+    ("unknown task", ["--task", "cheese"], ["unknown task 'cheese'", "hammer, door, pen, relocate"]),
+    ("unknown method", ["--task", "door", "--method", "sac"], ["--method", "invalid choice: 'sac'"]),
+    ("beta above 1", ["--task", "door", "--beta", "1.5"], ["beta (reward-normalisation step) must be in [0, 1]"]),
+    ("beta negative", ["--task", "door", "--beta", "-0.1"], ["must be in [0, 1]"]),
+    ("omega 1", ["--task", "door", "--omega", "1"], ["omega (noise-sample ratio) must be in [0, 1)"]),
+    ("sweep not a number", ["--task", "door", "--sweep", "beta=0.1,x"], ["'x' is not a number"]),
+    ("sweep unknown name", ["--task", "door", "--sweep", "gamma=0.1"], ["cannot sweep 'gamma'"]),
+    ("sweep bad omega", ["--task", "door", "--sweep", "omega=0.5,1"], ["omega (noise-sample ratio)"]),
+    ("sweep twice", ["--task", "door", "--sweep", "beta=0.1", "--sweep", "beta=0.2"], ["more than once for beta"]),
+    ("bad seeds", ["--task", "door", "--seeds", "3-1"], ["range '3-1' is reversed"]),
+    ("seed and seeds", ["--task", "door", "--seed", "1", "--seeds", "0-1"], ["--seed or --seeds"]),
+    ("omega without noise", ["--task", "door", "--method", "airl", "--omega", "0.1"], ["method ours only"]),
+    ("mask on airl", ["--task", "door", "--method", "airl", "--mask"], ["--method ours-no-noise"]),
+    ("beta on npg", ["--task", "door", "--method", "npg", "--beta", "0.1"], ["not npg"]),
+    ("zero iterations", ["--task", "door", "--iterations", "0"], ["--iterations", "at least 1"]),
+    ("no task", [], ["--task is required"]),
+    ("resume without out", ["--task", "door", "--resume"], ["--resume needs --out"]),
+    ("resume and overwrite", ["--task", "door", "--resume", "--overwrite", "--out", "{tmp}/r"], ["exclude"]),
+    ("resume of nothing", ["--resume", "--out", "{tmp}/nothing"], ["--resume: no run in", "nothing"]),
+]
+
+
+@pytest.mark.parametrize("name, argv, fragments", BAD_INPUT, ids=[case[0] for case in BAD_INPUT])
+def test_bad_flags_exit_2_with_one_line_and_write_nothing(name, argv, fragments, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    status, _, err = call(argv, capsys)
+    assert status == 2
+    assert_one_error_line(err, *fragments)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("kind, fragments", [
+    ("missing", ["missing.npz", "does not exist"]),
+    ("empty", ["empty.npz", "not an npz"]),
+    ("not_npz", ["text.npz", "not an npz"]),
+    ("pickle", ["pickle.npz", "object array", "refusing to unpickle"]),
+    ("nonfinite", ["nan.npz", "non-finite"]),
+])
+def test_bad_demo_files_exit_2(kind, fragments, tmp_path, pm_demos, capsys):
+    demo_dir = tmp_path / "demos"
+    demo_dir.mkdir()
+    bad = _bad_demo_files(demo_dir, pm_demos)[kind]
+    out = tmp_path / "run"
+    status, _, err = call(TINY + ["--demos", bad, "--out", out], capsys)
+    assert status == 2
+    assert_one_error_line(err, *fragments)
+    assert not out.exists()
+
+
+def test_demos_of_another_task_exit_2(tmp_path, pm_demos, capsys):
+    status, _, err = call(["--task", "door", "--demos", pm_demos, "--out", tmp_path / "run"], capsys)
+    assert status == 2
+    assert_one_error_line(err, "holds task 'point_mass', expected 'door'")
+    assert not (tmp_path / "run").exists()
+    # The DAPG door demos (39 obs, 28 actions) for hammer (46, 26): the sizes are checked.
+    if DOOR_DEMOS.is_file():
+        status, _, err = call(["--task", "hammer", "--demos", DOOR_DEMOS, "--out", tmp_path / "run"], capsys)
+        assert status == 2
+        assert_one_error_line(err, "observation dim 39 does not match 46")
+
+
+def test_missing_shipped_demos_suggest_the_flag(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(run, "SHIPPED_DEMOS_DIR", tmp_path / "assets" / "demos")
+    monkeypatch.chdir(tmp_path)
+    status, _, err = call(["--task", "pen"], capsys)
+    assert status == 2
+    assert_one_error_line(err, "no shipped demonstrations for pen", "pass --demos PATH")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+    # npg needs none
+    assert run.resolve_options(run.build_parser().parse_args(["--task", "pen", "--method", "npg"]), None,
+                               "cpu").demos is None
+
+
+def test_export_of_another_task_exits_2(tmp_path, fake_point_mass_export, capsys):
+    status, _, err = call(["--task", "door", "--fixed-reward", fake_point_mass_export, "--out", tmp_path / "r"],
+                          capsys)
+    assert status == 2
+    assert_one_error_line(err, "is for task point_mass (6 obs, 2 actions), not door (39 obs, 28 actions)")
+    assert not (tmp_path / "r").exists()
+    status, _, err = call(["--task", "door", "--method", "ours", "--fixed-reward", fake_point_mass_export], capsys)
+    assert status == 2
+    assert_one_error_line(err, "--fixed-reward trains on a frozen reward with npg or dapg")
+
+
+def test_resume_without_a_checkpoint_exits_2_and_changes_nothing(tmp_path, pm_demos, capsys):
+    run_dir = _run_dir_without_checkpoint(tmp_path, pm_demos)
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    status, _, err = call(["--resume", "--out", run_dir], capsys)
+    assert status == 2
+    assert_one_error_line(err, "--resume: no checkpoint in", "--overwrite")
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+    # and a resumed run keeps its settings
+    status, _, err = call(["--resume", "--out", run_dir, "--method", "dapg"], capsys)
+    assert status == 2
+    assert_one_error_line(err, "--resume: the run was started with other method")
+
+
+# --------------------------------------------------------------------------------------------------
+# helpers of the host loop
+
+
+def test_chunk_size_for_memory():
+    assert run.chunk_size_for_memory(100.0, 1000.0, 50) == 8  # floor(0.8 * 1000 / 100)
+    assert run.chunk_size_for_memory(100.0, 1000.0, 5) == 5  # never more than the members
+    assert run.chunk_size_for_memory(5000.0, 1000.0, 5) == 1  # at least one
+    assert run.chunk_size_for_memory(0.0, 1000.0, 7) == 7
+
+
+def test_check_member_metrics_names_iteration_quantity_and_member():
+    members = [run.Member(0, (("beta", 0.1),)), run.Member(1, (("beta", 0.1),))]
+    ok = {"loss": np.array([0.5, 0.25], np.float32), "nonfinite": np.zeros(2, np.float32), "n": np.array([1, 2])}
+    run.check_member_metrics(ok, 4, members)
+    with pytest.raises(cli.TrainingDiverged) as error:
+        run.check_member_metrics({**ok, "loss": np.array([0.5, np.inf], np.float32)}, 4, members)
+    assert str(error.value) == "training diverged at iteration 4: loss of member beta=0.1 seed 1 is inf"
+    with pytest.raises(cli.TrainingDiverged) as error:
+        run.check_member_metrics({**ok, "nonfinite": np.array([1.0, 0.0], np.float32)}, 9, members)
+    assert error.value.iteration == 9 and error.value.quantity.startswith("nonfinite") and "seed 0" in str(error.value)
+    with pytest.raises(cli.TrainingDiverged) as error:
+        run.check_member_metrics({"loss": np.array([np.nan], np.float32)}, 0, members[:1])
+    assert error.value.quantity == "loss"  # one member: no member in the message
+
+
+def test_divergence_stops_with_exit_3_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch, capsys):
+    real_make_train = train.make_train
+
+    def make_train_that_diverges(*args, **kwargs):
+        init_fn, train_step = real_make_train(*args, **kwargs)
+
+        def diverging_step(state):
+            state, metrics = train_step(state)
+            bad = metrics["iteration"] == 2
+            return state, {**metrics, "value_loss": jnp.where(bad, jnp.nan, metrics["value_loss"])}
+
+        return init_fn, diverging_step
+
+    monkeypatch.setattr(train, "make_train", make_train_that_diverges)
+    out = tmp_path / "run"
+    status, _, err = call(TINY + ["--method", "npg", "--iterations", "5", "--checkpoint-every", "1", "--out", out],
+                          capsys)
+    assert status == cli.EXIT_DIVERGED
+    assert_one_error_line(err.splitlines(keepends=True)[-1], "training diverged at iteration 2: value_loss is nan")
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_00000001", "step_00000002"]
+    assert [row["iteration"] for row in runlog.read_metrics(out / "metrics.jsonl")] == [0, 1, 2]
+
+
+# --------------------------------------------------------------------------------------------------
+# the real CLI on a real Adroit task (door, 2 envs), then its resume
+
+
+@pytest.mark.skipif(not DOOR_DEMOS.is_file(), reason="needs ../shared/demos/dapg_human/door.npz")
+def test_real_door_run_and_resume_through_the_cli(tmp_path):
+    out = tmp_path / "door-run"
+    command = [sys.executable, "-m", "mjx_irl.run", "--task", "door", "--demos", str(DOOR_DEMOS), "--num-envs", "2",
+               "--checkpoint-every", "1", "--out", str(out)]
+    first = subprocess.run(command + ["--iterations", "1"], capture_output=True, text=True, env=cache_env(),
+                           cwd=tmp_path, timeout=900)
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert "no GPU (JAX backend: cpu): using the cpu-smoke preset" in first.stdout
+    assert "after 1 iterations: success rate" in first.stdout and "original-reward return" in first.stdout
+    assert f"wrote {out}" in first.stdout
+
+    config = json.loads((out / "config.json").read_text())
+    assert config["options"]["method"] == "ours" and config["options"]["preset"] == "cpu-smoke"
+    irl = config["train"]["irl"]
+    assert (irl["method"], irl["use_feature_mask"], irl["noise_sample_ratio"]) == ("ours", True, 0.2)
+    assert config["train"]["num_trajectories"] == 2
+    rows = runlog.read_metrics(out / "metrics.jsonl")
+    assert [row["iteration"] for row in rows] == [0]
+    for key in ("success_rate", "return_original", "return_learned", "discriminator_loss", "reward_norm_std",
+                "policy_kl", "value_loss"):
+        assert np.isfinite(rows[0][key]), key
+    assert rows[0]["nonfinite"] == 0.0 and rows[0]["discriminator_fitted"] == 1.0
+    assert (out / "metrics.csv").read_text().splitlines()[0].startswith("iteration,")
+    assert any((out / "tensorboard").iterdir())
+    assert (out / "checkpoints" / "step_00000001" / "manifest.json").is_file()
+    assert (out / "plots" / "curves.png").stat().st_size > 0
+
+    second = subprocess.run(command[:3] + ["--resume", "--out", str(out), "--iterations", "2"], capture_output=True,
+                            text=True, env=cache_env(), cwd=tmp_path, timeout=900)
+    assert second.returncode == 0, second.stderr[-3000:]
+    assert f"resuming {out} from iteration 1" in second.stdout and "after 2 iterations" in second.stdout
+    resumed = runlog.read_metrics(out / "metrics.jsonl")
+    assert [row["iteration"] for row in resumed] == [0, 1] and resumed[0] == rows[0]
+    assert (out / "checkpoints" / "step_00000002" / "manifest.json").is_file()
+    assert json.loads((out / "config.json").read_text())["options"]["iterations"] == 2
