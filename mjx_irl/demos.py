@@ -57,6 +57,7 @@ from flax import struct
 
 import mjx_irl
 from mjx_irl.rl import policy
+from mjx_irl.rl.rollout import success_min_steps as success_min_goal_steps  # the mj_envs rule, one place
 
 FORMAT_VERSION = 1
 
@@ -70,11 +71,6 @@ TASK_SIZES: Mapping[str, tuple[int, int]] = {
     "relocate": (39, 30),
 }
 
-# An episode succeeds when goal_achieved holds on MORE than this many steps: mj_envs
-# `evaluate_success` (hand_dapg, used for the DAPG paper's success rates): 25, pen 20.
-DEFAULT_SUCCESS_MIN_GOAL_STEPS = 25  # mj_envs evaluate_success (hammer, door, relocate)
-SUCCESS_MIN_GOAL_STEPS: Mapping[str, int] = {"pen": 20}  # mj_envs pen_v0.evaluate_success
-
 # Same prefix as the DAPG npz export, so one reader serves both layouts.
 RESET_PARAMS_PREFIX = "init/"
 
@@ -87,11 +83,6 @@ class DemoError(ValueError):
 
 def _one_line(text: object) -> str:
     return " ".join(str(text).split())
-
-
-def success_min_goal_steps(task: str) -> int:
-    """Number of goal steps an episode of ``task`` must exceed to count as a success."""
-    return SUCCESS_MIN_GOAL_STEPS.get(task, DEFAULT_SUCCESS_MIN_GOAL_STEPS)
 
 
 def trajectory_success(goal_achieved: jax.Array | np.ndarray, min_goal_steps: int) -> jax.Array:

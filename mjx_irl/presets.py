@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 
-IRL_METHODS = ("ours", "ours-no-noise", "airl", "gail")
+from mjx_irl.irl.config import METHODS as IRL_METHODS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,8 +65,9 @@ GPU = Preset(
 
 CPU_SMOKE = Preset(
     name="cpu-smoke",
-    # ours: measured on 2 shared CPU cores, door with 2 envs: ~100 s to compile the training step and ~4 s
-    # an iteration; 4 envs and 10 iterations keep a whole run (compilation included) well within 10 minutes.
+    # ours: measured on 2 shared CPU cores (2026-12-13): the whole default run (python -m mjx_irl.run --task door
+    # --demos <human door demos>, compilation from cold included) took 2 min 18 s; compiling the step alone
+    # took 100-115 s and an iteration with 2 envs 4-11 s, depending on the other load on the machine.
     num_trajectories=4,
     irl_iterations=10,  # ours: see num_trajectories
     rl_iterations=10,  # ours: see num_trajectories

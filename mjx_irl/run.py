@@ -58,16 +58,16 @@ from mjx_irl import checkpoint, cli, presets, runlog, train
 from mjx_irl.cli import UsageError
 from mjx_irl.demos import TASK_SIZES, DemoError, DemoSet, load_dapg_pickle, load_demos
 from mjx_irl.export import ExportError
+from mjx_irl.envs import TASKS as ADROIT_TASKS
+from mjx_irl.irl.config import METHODS as IRL_METHODS
 from mjx_irl.irl.config import IRLConfig, IRLHyperparams
-from mjx_irl.presets import IRL_METHODS
 
 PROG = "python -m mjx_irl.run"
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_DEMOS_DIR = REPO_ROOT / "assets" / "demos"
-ADROIT_TASKS = ("hammer", "door", "pen", "relocate")
 # Hidden from --help: a pure-JAX toy env (mjx_irl.envs.point_mass) so that tests run in seconds.
 TEST_TASKS = ("point_mass",)
-METHODS = (*IRL_METHODS, "dapg", "npg")
+METHODS = train.METHODS
 SWEEPABLE = {"beta": cli.validate_beta, "omega": cli.validate_omega}
 # Metrics the final report, the progress line and the sweep table show.
 SUCCESS_KEY = "success_rate"
@@ -710,8 +710,34 @@ def _default_out(options: RunOptions) -> Path:
     return Path("runs") / f"{options.task}-{options.method}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
-def _train(argv: Sequence[str] | None) -> int:
-    args = build_parser().parse_args(argv)
+@dataclasses.dataclass(frozen=True)
+class Prepared:
+    """A run checked and ready to train: nothing has been written yet.
+
+    Attributes:
+      trainer: the run's trainer (its final chunk size included).
+      step: the compiled chunk step.
+      states: the stacked state to continue from (a tuple of chunks).
+      start: iterations already done (0, or the restored checkpoint's step).
+      out: the run directory.
+      resume, overwrite: as the flags.
+    """
+
+    trainer: Trainer
+    step: Callable[[Any], tuple[Any, dict[str, jax.Array]]]
+    states: tuple[Any, ...]
+    start: int
+    out: Path
+    resume: bool
+    overwrite: bool
+
+
+def prepare(args: argparse.Namespace) -> Prepared:
+    """Parses, validates, builds, restores (on resume) and compiles everything before the run directory is touched.
+
+    Raises:
+      UsageError, DemoError, ExportError: bad input (exit 2), with nothing written.
+    """
     saved_run = _saved_run(args)
     saved_options, saved_json = saved_run if saved_run is not None else (None, None)
     backend = jax.default_backend()
@@ -720,17 +746,13 @@ def _train(argv: Sequence[str] | None) -> int:
     fixed_reward = load_fixed_reward(options)
     chunk = saved_json["chunk_size"] if saved_json is not None else options.sweep_chunk
     trainer = build_trainer(options, demo_set, fixed_reward, chunk)
-    if saved_json is not None:
-        new = runlog.config_to_json(trainer.config)
-        changed = [name for name in runlog.config_differences(saved_json, new)
-                   if name not in ("package_version", *(f"options.{n}" for n in RESUME_MAY_CHANGE),
-                                   "train.iterations")]
-        _rejects(bool(changed), f"--resume: this version builds another configuration than the run's "
-                                f"({', '.join(changed[:5])}); start a new run")
-
     out = Path(args.out) if args.out is not None else _default_out(options)
     start, states = 0, None
     if saved_json is not None:
+        changed = [name for name in runlog.config_differences(saved_json, runlog.config_to_json(trainer.config))
+                   if name not in ("package_version", "train.iterations", *(f"options.{n}" for n in RESUME_MAY_CHANGE))]
+        _rejects(bool(changed), f"--resume: this version builds another configuration than the run's "
+                                f"({', '.join(changed[:5])}); start a new run")
         restored = checkpoint.restore_latest(runlog.RunDir(out.absolute()).checkpoint_dir, trainer.state_template())
         _rejects(restored is None, f"--resume: no checkpoint in {out} to continue from; start it again with "
                                    "--overwrite")
@@ -744,23 +766,31 @@ def _train(argv: Sequence[str] | None) -> int:
     trainer, step = compile_step(trainer, estimate_chunk=estimate)
     if states is None:
         states = trainer.initial_state()
+    return Prepared(trainer, step, states, start, out, resume=saved_json is not None, overwrite=args.overwrite)
 
-    run_dir = runlog.prepare_run_dir(out, resume=saved_json is not None, overwrite=args.overwrite)
+
+def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.RunDir:
+    """Creates (or reopens) the run directory and trains to the end: metrics, progress, checkpoints, plots.
+
+    Raises:
+      cli.TrainingDiverged: at the first NaN/Inf (exit 3); the last good checkpoint stays.
+    """
+    trainer, config = prepared.trainer, prepared.trainer.config
+    options = config.options
+    run_dir = runlog.prepare_run_dir(prepared.out, resume=prepared.resume, overwrite=prepared.overwrite)
     if run_dir.moved_aside is not None:
         print(f"moved the previous contents of {run_dir.path} to {run_dir.moved_aside}", flush=True)
-    config = trainer.config
     runlog.write_config(run_dir, config)
-    if start:
-        print(f"resuming {run_dir.path} from iteration {start}", flush=True)
-    members = config.members
-    is_sweep = config.is_sweep
-    labels = [member.labels() for member in members]
-    env_steps = len(members) * options.num_envs * trainer.env.episode_length
-    with runlog.MetricsWriter(run_dir, completed_iterations=start) as writer, runlog.Progress(
-        options.iterations, initial_iteration=start, env_steps_per_iteration=env_steps, display_keys=PROGRESS_KEYS
+    if prepared.start:
+        print(f"resuming {run_dir.path} from iteration {prepared.start}", flush=True)
+    labels = [member.labels() for member in config.members]
+    env_steps = len(config.members) * options.num_envs * trainer.env.episode_length
+    with runlog.MetricsWriter(run_dir, completed_iterations=prepared.start) as writer, runlog.Progress(
+        options.iterations, initial_iteration=prepared.start, env_steps_per_iteration=env_steps,
+        display_keys=PROGRESS_KEYS,
     ) as progress:
         def record(iteration: int, metrics: dict[str, np.ndarray]) -> None:
-            if is_sweep:
+            if config.is_sweep:
                 writer.write_batch(iteration, metrics, labels)
             else:
                 writer.write(iteration, {name: values[0] for name, values in metrics.items()})
@@ -769,11 +799,18 @@ def _train(argv: Sequence[str] | None) -> int:
         def save(completed: int, chunk_states: tuple[Any, ...]) -> None:
             checkpoint.save_checkpoint(run_dir.checkpoint_dir, completed, chunk_states, config=config)
 
-        run_iterations(step, states, members, start=start, total=options.iterations,
-                       checkpoint_every=options.checkpoint_every, record=record, save=save,
-                       sleep_per_iteration=args.sleep_per_iteration)
-    table = write_plots(run_dir, config)
-    print(report(run_dir, config, table), flush=True)
+        run_iterations(prepared.step, prepared.states, config.members, start=prepared.start,
+                       total=options.iterations, checkpoint_every=options.checkpoint_every, record=record,
+                       save=save, sleep_per_iteration=sleep_per_iteration)
+    return run_dir
+
+
+def _train(argv: Sequence[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    prepared = prepare(args)
+    run_dir = execute(prepared, sleep_per_iteration=args.sleep_per_iteration)
+    config = prepared.trainer.config
+    print(report(run_dir, config, write_plots(run_dir, config)), flush=True)
     return 0
 
 

@@ -17,7 +17,8 @@ in ``mjx_irl/irl/config.py``): the policy starts from BC on the demos (``init_fn
   2. rewards them with the learned reward of the PREVIOUS discriminator fit, normalised,
      r_k(s, a) = (g_{k-1}(s) - mu_{k-1}) / sigma_{k-1}   (AIRL state-only; f(s, a) / softplus(c(s, a)) for
      the other discriminators) -- the authors' loop (their fork of mjrl ``train_agent``) runs the
-     policy updates of a main-loop step on the reward of the fit before it and fits afterwards;
+     policy updates of a main-loop step on the reward of the fit before it and fits afterwards (so
+     iteration 0 uses the freshly initialised discriminator, as theirs does);
   3. if a fit is due, fits the discriminator on this rollout (+ noise samples for "ours") vs the expert
      transitions and then steps the normaliser (``irl.state.update_irl``), with log pi(a|s) of the
      policy that sampled the rollout (AIRL's D = exp(f) / (exp(f) + pi); the authors evaluate it after
@@ -27,8 +28,9 @@ in ``mjx_irl/irl/config.py``): the policy starts from BC on the demos (``init_fn
      ``freeze_reward_at`` ("IRL into DAPG"): from that iteration on no fit happens and the step is DAPG,
      its demo weight lambda0 lambda1^(k - freeze_reward_at) (mjrl's DAPG counts its own steps).
 
-When a fit is due: ``n(j) = irl.fit.policy_updates_per_fit(j)`` policy updates (1 ramping to 4) per fit,
-j = fits done so far (the authors' main-loop index, over which they ramp). A counter in the state
+Which iterations fit: ``n(j) = irl.fit.policy_updates_per_fit(j)`` policy updates (1 ramping to 4) per
+fit, j = fits done so far (the authors' main-loop index, over which they ramp: 4 per fit is reached
+after 150 fits, about 300 policy iterations). A counter in the state
 (``IRLTrainState.updates_since_fit``) makes the last of every n(j) iterations a fit iteration; a
 ``lax.cond`` keeps shapes fixed (under ``vmap`` it runs the fit on every iteration and selects).
 Deviation, for fixed shapes and a small state: a fit sees only its own iteration's rollout, where the

@@ -7,6 +7,7 @@ compiled training step through the persistent compilation cache.
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -31,7 +32,7 @@ def demos(tmp_path_factory):
 
 
 def ours(demos, out, *extra):
-    return TINY + ["--demos", demos, "--checkpoint-every", "1", "--out", out, *extra]
+    return TINY + ["--demos", demos, "--checkpoint-every", "2", "--out", out, *extra]
 
 
 @pytest.fixture(scope="module")
@@ -155,13 +156,14 @@ def test_sweep_members_equal_separate_runs_and_the_table_summarises_seeds(tmp_pa
                     np.testing.assert_allclose(member[name], single[name], rtol=rtol, atol=atol, err_msg=name)
 
     # The table: mean and (population) std over the seeds of each configuration's final values.
-    table = (sweep / "plots" / "summary.csv").read_text().splitlines()
-    assert table[0] == "configuration,n_seeds,success_rate_mean,success_rate_std,return_original_mean,return_original_std"
-    for line, beta in zip(table[1:], BETAS):
-        finals = [by_member[(SWEEP_ITERATIONS - 1, f"beta={beta!r}", s)]["return_original"] for s in SEEDS]
-        cells = line.rsplit(",", 5)
-        assert cells[0] == f'"beta={beta!r}"' and cells[1] == "2"
-        np.testing.assert_allclose([float(cells[4]), float(cells[5])], [np.mean(finals), np.std(finals)], rtol=1e-6)
+    with open(sweep / "plots" / "summary.csv", newline="") as file:
+        table = list(csv.DictReader(file))
+    assert [(row["configuration"], row["n_seeds"]) for row in table] == [(f"beta={beta!r}", "2") for beta in BETAS]
+    for row, beta in zip(table, BETAS):
+        for key in ("success_rate", "return_original"):
+            finals = [by_member[(SWEEP_ITERATIONS - 1, f"beta={beta!r}", seed)][key] for seed in SEEDS]
+            np.testing.assert_allclose([float(row[f"{key}_mean"]), float(row[f"{key}_std"])],
+                                       [np.mean(finals), np.std(finals)], rtol=1e-6, err_msg=key)
     assert (sweep / "plots" / "summary.md").is_file() and (sweep / "plots" / "sweep.png").stat().st_size > 0
 
 

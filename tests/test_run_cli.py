@@ -340,3 +340,18 @@ def test_real_door_run_and_resume_through_the_cli(tmp_path):
     assert [row["iteration"] for row in resumed] == [0, 1] and resumed[0] == rows[0]
     assert (out / "checkpoints" / "step_00000002" / "manifest.json").is_file()
     assert json.loads((out / "config.json").read_text())["options"]["iterations"] == 2
+
+
+def test_members_are_chunked_to_fit_the_free_device_memory(tmp_path, monkeypatch, capsys):
+    # Pretend to be a GPU with room for two members (per member: 3000 B / 3 members; 0.8 * 2600 B / 1000 B = 2).
+    monkeypatch.setattr(run, "_free_device_bytes", lambda: 2600.0)
+    monkeypatch.setattr(run, "compiled_bytes", lambda compiled: 3000.0)
+    out = tmp_path / "seeds"
+    status, stdout, _ = call(TINY + ["--method", "npg", "--seeds", "0-2", "--iterations", "1", "--out", out], capsys)
+    assert status == 0
+    assert "running the 3 members in chunks of 2" in stdout
+    config = json.loads((out / "config.json").read_text())
+    assert config["chunk_size"] == 2 and [m["seed"] for m in config["members"]] == [0, 1, 2]
+    rows = runlog.read_metrics(out / "metrics.jsonl")
+    assert [(row["config"], row["seed"]) for row in rows] == [("default", 0), ("default", 1), ("default", 2)]
+    assert len({row["return_original"] for row in rows}) == 3  # three different seeds, padding dropped

@@ -16,6 +16,7 @@ step from the same state), which would hide what the vmap test compares.
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -34,10 +35,12 @@ from mjx_irl.rl.value import ValueConfig
 from mjx_irl.train import (
     IRLTrainState,
     TrainConfig,
+    collect_stage,
     demos_for_training,
     expert_transitions,
     fixed_reward_from_irl_state,
     fixed_reward_value,
+    irl_reward_stage,
     make_train,
 )
 
@@ -230,6 +233,21 @@ def test_irl_method_end_to_end_under_jit(method, irl_runs, demos):
     if method == "ours":  # and the last fit told its own noise samples apart from the expert's
         assert history["discriminator_accuracy_noise"][3] > 0.6
         assert history["discriminator_accuracy_expert"][3] > 0.6
+
+
+def test_policy_rewards_come_from_the_previous_fit(irl_runs, demos):
+    config, _, _, initial, _, _ = irl_runs("ours")
+    trajectory = jax.jit(collect_stage, static_argnums=(0, 1))(config, NAN_ENV, initial.policy, jax.random.PRNGKey(6))
+    expert = expert_transitions({k: jnp.asarray(v) for k, v in demos.items()})
+    stage = jax.jit(functools.partial(irl_reward_stage, config, expert))
+    new_state, rewards, metrics = stage(initial, trajectory, jax.random.PRNGKey(7))
+    assert float(metrics["discriminator_fitted"]) == 1.0 and int(new_state.irl.fits_done) == 1
+    reward_of = jax.jit(learned_reward, static_argnums=0)
+    before = reward_of(config.irl, initial.irl.spec, initial.irl.reward, trajectory.obs, trajectory.actions)
+    after = reward_of(config.irl, new_state.irl.spec, new_state.irl.reward, trajectory.obs, trajectory.actions)
+    assert rewards.shape == (HORIZON, NUM_TRAJECTORIES) and np.all(np.isfinite(rewards))  # env rewards are NaN
+    np.testing.assert_allclose(rewards, before, rtol=1e-6, atol=1e-7)
+    assert float(jnp.max(jnp.abs(after - before))) > 0.1
 
 
 def test_metric_keys_are_the_same_for_every_method(demos, irl_runs):
