@@ -27,11 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_irl.demos import TASK_SIZES
-
-# The Adroit tasks (as mjx_irl.envs.TASKS; not imported from there, so that mujoco is first imported after
-# main has chosen the offscreen GL backend).
-TASKS = tuple(TASK_SIZES)
+# Nothing here imports mujoco at module level (mjx_irl.envs, mjx_irl.demos do): main must be able to choose the
+# offscreen GL backend (MUJOCO_GL) before mujoco's first import.
 VIDEO_SIZE = (640, 480)  # width, height: MuJoCo's default offscreen buffer (visual/global offwidth, offheight)
 VIDEO_CAMERA = "fixed"  # the camera all four shipped Adroit models define, facing the hand and the object
 
@@ -220,6 +217,7 @@ def render_video(task: str, policy_path, out: str | Path, seed: int = 0) -> tupl
 def check_export_task(policy_path, task: str) -> None:
     """For an export directory: raises ``export.ExportError`` unless its spec is for ``task`` and its sizes."""
     from mjx_irl import export
+    from mjx_irl.demos import TASK_SIZES
 
     path = Path(policy_path)
     if path.is_dir() and (path / export.SPEC_FILE).exists():
@@ -231,7 +229,18 @@ def _error(message: str) -> int:
     return 2
 
 
+def _choose_headless_gl(argv: list[str]) -> None:
+    """With ``--video`` and neither MUJOCO_GL nor a display: EGL (effective only before mujoco's first import)."""
+    wants_video = any(arg == "--video" or arg.startswith("--video=") for arg in argv)
+    if wants_video and "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+        os.environ["MUJOCO_GL"] = "egl"
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else [str(arg) for arg in argv]
+    _choose_headless_gl(argv)
+    from mjx_irl.envs import TASKS
+
     parser = argparse.ArgumentParser(prog="python -m mjx_irl.evaluate", description=__doc__.split("\n\n")[0])
     parser.add_argument("policy", help="policy npz (DAPG layout) or an export directory holding policy.npz")
     parser.add_argument("--task", required=True, choices=TASKS, help="Adroit task")
@@ -251,8 +260,6 @@ def main(argv: list[str] | None = None) -> int:
         return _error(e)
     if args.episodes < 1:
         return _error("--episodes must be at least 1")
-    if args.video and "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-        os.environ["MUJOCO_GL"] = "egl"  # headless; takes effect only if mujoco is not imported yet
     if args.video:
         try:
             written, note = render_video(args.task, args.policy, args.video, args.seed)

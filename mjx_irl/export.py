@@ -346,18 +346,15 @@ def export_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None,
         raise ExportError(f"--member {member} is not in 0..{len(members) - 1}")
     if out is None:
         out = run_dir / ("export" if len(members) == 1 else f"export-member{member}")
-    trainer = run.build_trainer(options, run.load_demo_set(options), run.load_fixed_reward(options),
-                                saved["chunk_size"])
+    frozen_reward = run.load_fixed_reward(options)  # the reward a --fixed-reward run trained on, else None
+    trainer = run.build_trainer(options, run.load_demo_set(options), frozen_reward, saved["chunk_size"])
     restored = checkpoint.restore_latest(run_dir / "checkpoints", trainer.state_template())
     if restored is None:
         raise ExportError(f"{run_dir} has no checkpoint to export")
     chunk, index = divmod(member, trainer.config.chunk_size)
     state = jax.tree.map(lambda x: x[index], restored.state[chunk])
     config = trainer.config.train
-    if config.is_irl:
-        fixed_reward = train.fixed_reward_from_irl_state(config, state)
-    else:
-        fixed_reward = run.load_fixed_reward(options)  # the frozen reward it trained on, if any
+    fixed_reward = train.fixed_reward_from_irl_state(config, state) if config.is_irl else frozen_reward
     chosen = trainer.config.members[member]
     source = {"run_dir": str(run_dir), "iteration": restored.step, "member": member,
               "configuration": chosen.configuration, "seed": chosen.seed}

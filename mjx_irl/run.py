@@ -54,7 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_irl
-from mjx_irl import checkpoint, cli, presets, runlog, train
+from mjx_irl import checkpoint, cli, parallel, presets, runlog, train
 from mjx_irl.cli import UsageError
 from mjx_irl.demos import TASK_SIZES, DemoError, DemoSet, load_dapg_pickle, load_demos
 from mjx_irl.export import ExportError
@@ -200,6 +200,10 @@ def _sweep(text: str) -> tuple[str, tuple[float, ...]]:
     return cli.parse_sweep(text, SWEEPABLE)
 
 
+def _devices(text: str) -> int | str:
+    return "auto" if text == "auto" else _positive_int(text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command line; every default is documented with where it comes from.
 
@@ -238,7 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
     add("--seed", type=int, help=f"PRNG seed. Default {train.TrainConfig.seed} (hand_dapg dapg.txt)")
     add("--seeds", type=cli.parse_seeds,
         help="train several seeds at once, vmapped, e.g. 0-4 or 0,2,5 (replaces --seed)")
-    add("--iterations", type=_positive_int, help="training iterations. Default: the preset's")
+    add("--iterations", type=_positive_int,
+        help=f"training iterations. Default: the preset's (paper: {paper.irl_iterations} for the IRL methods, "
+             f"authors' IRL.yaml train.steps; {paper.rl_iterations} for dapg/npg, their default.yaml)")
     add("--num-envs", type=_positive_int,
         help="trajectories (parallel envs) per iteration and member. Default: the preset's "
              f"({paper.num_trajectories} for paper, as the DAPG paper and the authors' default.yaml)")
@@ -260,6 +266,10 @@ def build_parser() -> argparse.ArgumentParser:
     add("--sweep-chunk", type=_positive_int,
         help="members per compiled chunk. Default: all that fit into free GPU memory (by the compiled step's "
              "memory analysis); all on a CPU")
+    add("--devices", type=_devices, metavar="N|auto",
+        help="spread the members (sweep configurations x seeds) over N local devices, or all of them (auto); "
+             "each chunk is rounded up to a multiple of N with padding members. A single run uses one device "
+             "(its env batch is not split). Default 1 (mjx_irl/parallel.py)")
     add("--sleep-per-iteration", type=float, default=0.0, help=argparse.SUPPRESS)  # test hook (SIGKILL test)
     return parser
 
@@ -552,10 +562,15 @@ def build_trainer(options: RunOptions, demo_set: DemoSet | None, fixed_reward, c
     return Trainer(run_config, env, init_fn, train_step, keys, member_hyperparams(config.irl, members))
 
 
-def compile_step(trainer: Trainer, *, estimate_chunk: bool) -> tuple[Trainer, Callable]:
+def compile_step(trainer: Trainer, *, estimate_chunk: bool, mesh=None) -> tuple[Trainer, Callable]:
     """Compiles the chunk step once. With ``estimate_chunk`` on a GPU, first compiles it for all members
-    and, if its memory analysis exceeds the free device memory, recompiles for the chunk size that fits."""
+    and, if its memory analysis exceeds the free device memory, recompiles for the chunk size that fits.
+    With a ``mesh`` (``parallel.member_mesh``; chunk size a multiple of its size, no estimate) the members
+    of a chunk are split over its devices (``parallel.jit_member_step``)."""
     donate = (0,) if jax.default_backend() == "gpu" else ()  # the CPU backend ignores donation, with a warning
+    if mesh is not None:
+        jitted = parallel.jit_member_step(trainer.step_chunk, mesh, donate_argnums=donate)
+        return trainer, jitted.lower(trainer.state_template()[0]).compile()
     jitted = jax.jit(trainer.step_chunk, donate_argnums=donate)
     compiled = jitted.lower(trainer.state_template()[0]).compile()
     free = _free_device_bytes() if estimate_chunk else None
@@ -746,6 +761,23 @@ def prepare(args: argparse.Namespace) -> Prepared:
     fixed_reward = load_fixed_reward(options)
     chunk = saved_json["chunk_size"] if saved_json is not None else options.sweep_chunk
     trainer = build_trainer(options, demo_set, fixed_reward, chunk)
+    mesh = None
+    try:
+        devices = parallel.resolve_device_count(args.devices)
+    except ValueError as error:
+        raise UsageError(f"--devices: {error}") from None
+    if saved_json is not None:  # the checkpoint's layout, padded beyond the members if it ran on several devices
+        trainer = trainer.with_chunk_size(saved_json["chunk_size"])
+    elif devices > 1:
+        trainer = trainer.with_chunk_size(parallel.chunk_size_for_devices(
+            trainer.config.chunk_size, min(devices, trainer.num_members)))
+    if devices > 1:
+        chunk = trainer.config.chunk_size
+        used = parallel.devices_for_chunk(chunk, devices)
+        if used > 1:
+            mesh = parallel.member_mesh(used)
+        if used < devices:
+            print(f"using {used} of {devices} devices ({chunk} members per chunk)", flush=True)
     out = Path(args.out) if args.out is not None else _default_out(options)
     start, states = 0, None
     if saved_json is not None:
@@ -762,10 +794,13 @@ def prepare(args: argparse.Namespace) -> Prepared:
     if saved_options is None and args.preset is None and backend != "gpu":
         print(f"no GPU (JAX backend: {backend}): using the {options.preset} preset (--preset paper for the "
               "paper's sizes)", flush=True)
-    estimate = options.sweep_chunk is None and saved_json is None and len(trainer.config.members) > 1
-    trainer, step = compile_step(trainer, estimate_chunk=estimate)
+    estimate = (options.sweep_chunk is None and saved_json is None and len(trainer.config.members) > 1
+                and devices == 1)  # several devices: no memory planning (README)
+    trainer, step = compile_step(trainer, estimate_chunk=estimate, mesh=mesh)
     if states is None:
         states = trainer.initial_state()
+    if mesh is not None:
+        states = tuple(parallel.shard_members(state, mesh) for state in states)
     return Prepared(trainer, step, states, start, out, resume=saved_json is not None, overwrite=args.overwrite)
 
 
@@ -807,6 +842,7 @@ def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.R
 
 def _train(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
+    parallel.maybe_initialize_distributed()  # a no-op unless launched as one of several processes
     prepared = prepare(args)
     run_dir = execute(prepared, sleep_per_iteration=args.sleep_per_iteration)
     config = prepared.trainer.config

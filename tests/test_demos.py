@@ -544,9 +544,8 @@ def test_generate_cli_with_a_toy_env(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "b.npz").exists()
 
 
-@pytest.mark.skipif(not os.environ.get("MJX_IRL_SLOW_TESTS"),
-                    reason="compiles the MJX hammer env (1-3 min on CPU); set MJX_IRL_SLOW_TESTS=1")
 def test_generate_with_the_mjx_hammer_env_on_a_tiny_horizon():
+    """Compiles the MJX hammer env (1-3 min on 2 CPU cores): the one test of generate on a real task."""
     from mjx_irl.envs import make
     from mjx_irl.rl import policy
 

@@ -232,6 +232,7 @@ np.savez(sys.argv[1], frames=frames, moved=frames_moved)
 """
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # imageio's plugin discovery imports deprecated plugins
 def test_render_frames_and_frame_writers(tmp_path):
     result = subprocess.run([sys.executable, "-c", RENDER_SCRIPT, str(tmp_path / "frames.npz")], capture_output=True,
                             text=True, env={**__import__("os").environ, "MUJOCO_GL": "egl"}, timeout=300)

@@ -1,8 +1,8 @@
 """``python -m mjx_irl.run``: bad input (exit 2, one line, nothing written), a real Adroit run and its resume,
 divergence (exit 3, last good checkpoint kept), and the host-loop helpers.
 
-Fast runs use the hidden ``--task point_mass`` (the pure-JAX toy env); one test runs the real CLI on door
-(the shared human demonstrations) at 2 envs, as a subprocess. ``point_mass_demos`` is shared by
+Fast runs use the hidden ``--task point_mass`` (the pure-JAX toy env); one test runs the real CLI on hammer
+(its shipped demonstrations) at 2 envs, as a subprocess. ``point_mass_demos`` is shared by
 test_resume.py and test_export.py: the demonstrations are compiled into the training step as constants, so
 identical files let every module hit the persistent compilation cache (tests/conftest.py).
 """
@@ -301,14 +301,13 @@ def test_divergence_stops_with_exit_3_and_keeps_the_last_good_checkpoint(tmp_pat
 
 
 # --------------------------------------------------------------------------------------------------
-# the real CLI on a real Adroit task (door, 2 envs), then its resume
+# the real CLI on a real Adroit task (hammer with its shipped demonstrations, 2 envs), then its resume
 
 
-@pytest.mark.skipif(not DOOR_DEMOS.is_file(), reason="needs ../shared/demos/dapg_human/door.npz")
-def test_real_door_run_and_resume_through_the_cli(tmp_path):
-    out = tmp_path / "door-run"
-    command = [sys.executable, "-m", "mjx_irl.run", "--task", "door", "--demos", str(DOOR_DEMOS), "--num-envs", "2",
-               "--checkpoint-every", "1", "--out", str(out)]
+def test_real_hammer_run_and_resume_through_the_cli(tmp_path):
+    out = tmp_path / "hammer-run"
+    command = [sys.executable, "-m", "mjx_irl.run", "--task", "hammer", "--num-envs", "2", "--checkpoint-every", "1",
+               "--out", str(out)]
     first = subprocess.run(command + ["--iterations", "1"], capture_output=True, text=True, env=cache_env(),
                            cwd=tmp_path, timeout=900)
     assert first.returncode == 0, first.stderr[-3000:]
@@ -318,6 +317,7 @@ def test_real_door_run_and_resume_through_the_cli(tmp_path):
 
     config = json.loads((out / "config.json").read_text())
     assert config["options"]["method"] == "ours" and config["options"]["preset"] == "cpu-smoke"
+    assert config["options"]["demos"] == str(REPO_ROOT / "assets" / "demos" / "hammer.npz")
     irl = config["train"]["irl"]
     assert (irl["method"], irl["use_feature_mask"], irl["noise_sample_ratio"]) == ("ours", True, 0.2)
     assert config["train"]["num_trajectories"] == 2

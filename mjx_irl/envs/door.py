@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from mjx_irl.envs import hand
+from mjx_irl.envs.hand import mjx
 
 # reference reset_model: frame body position x ~ U(-0.3, -0.2), y ~ U(0.25, 0.35), z ~ U(0.252, 0.35)
 FRAME_POS_LOW = (-0.3, 0.25, 0.252)

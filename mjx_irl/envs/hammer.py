@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from mjx_irl.envs import hand
+from mjx_irl.envs.hand import mjx
 from mjx_irl.envs.rotations import quat2euler
 
 BOARD_HEIGHT_RANGE = (0.1, 0.25)  # reference reset_model: nail_board body z ~ U(0.1, 0.25)

@@ -29,7 +29,9 @@ bodies would be cheaper to write, but MJX 3.17's kinematics places a mocap body'
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -37,7 +39,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+with contextlib.redirect_stdout(io.StringIO()):  # MJX prints that its optional Warp backend is absent; we use jax
+    from mujoco import mjx
 
 from mjx_irl.envs.types import State
 

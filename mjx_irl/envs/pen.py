@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from mjx_irl.envs import hand
+from mjx_irl.envs.hand import mjx
 from mjx_irl.envs.rotations import euler2quat
 
 TARGET_EULER_RANGE = (-1.0, 1.0)  # reference reset_model: target Euler x, y ~ U(-1, 1), z = 0

@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from mjx_irl.envs import hand
+from mjx_irl.envs.hand import mjx
 
 # reference reset_model: object body x ~ U(-0.15, 0.15), y ~ U(-0.15, 0.3); target site x, y ~ U(-0.2, 0.2),
 # z ~ U(0.15, 0.35)
