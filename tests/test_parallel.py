@@ -72,7 +72,9 @@ CHILD = textwrap.dedent("""
     result["metrics_replicated"] = all(v.sharding.is_fully_replicated for v in metrics.values())
     result["plain"], result["sharded"] = plain_metrics, sharded_metrics
     result["per_device_final"] = sorted(parallel.members_per_device(sharded).values())
-    result["state_spec"] = sorted({str(leaf.sharding.spec) for leaf in jax.tree.leaves(sharded)})
+    result["state_spec"] = sorted({tuple(leaf.sharding.spec) for leaf in jax.tree.leaves(sharded)})
+    result["first_leaf_shards"] = [[shard.device.id, shard.index[0].start, shard.index[0].stop]
+                                   for shard in jax.tree.leaves(sharded)[0].addressable_shards]
     result["max_state_difference"] = max(
         float(np.max(np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64)), initial=0.0))
         for a, b in zip(jax.tree.leaves(plain), jax.tree.leaves(sharded)))
@@ -118,7 +120,8 @@ def test_each_device_holds_its_share_of_the_members(two_device_result):
     result, _ = two_device_result
     assert result["per_device_initial"] == [2, 2]
     assert result["per_device_final"] == [2, 2]  # the step's output stays split by member
-    assert result["state_spec"] == ["PartitionSpec('members',)"]
+    assert result["state_spec"] == [["members"]]  # every leaf split along its leading (member) axis only
+    assert sorted(result["first_leaf_shards"]) == [[0, 0, 2], [1, 2, 4]]  # members 0-1 on device 0, 2-3 on 1
     assert result["metrics_replicated"]
 
 
