@@ -17,7 +17,6 @@ import dataclasses
 import datetime
 import os
 import statistics
-import subprocess
 import time
 
 import jax
@@ -25,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_irl.envs import SimConfig, make
+from report import finish_report, git_commit  # experiments/report.py
 
 VARIANTS = {
     "default": {},
@@ -98,11 +98,7 @@ def main() -> None:
     args = parser.parse_args()
 
     device = jax.devices()[0].device_kind
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    except OSError:
-        commit = "unknown"
-    lines = [f"### Env throughput — {device}, {datetime.date.today()}, commit {commit or 'unknown'}", "",
+    lines = [f"### Env throughput — {device}, {datetime.date.today()}, commit {git_commit()}", "",
              "| task | setting | batch | env steps/s | compile s | contact pairs | finite |",
              "|---|---|---|---|---|---|---|"]
 
@@ -125,11 +121,7 @@ def main() -> None:
         for task in args.tasks.split(","):
             lines.append(f"| {task} | {time_reference(task):,.0f} |")
             print(lines[-1], flush=True)
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out, "a") as f:
-            f.write(text + "\n")
+    finish_report(lines, args.out)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ import time
 import jax
 
 from mjx_irl import parallel, run
+from report import finish_report  # experiments/report.py
 
 
 def build(task: str, method: str, num_envs: int, members: int) -> run.Trainer:
@@ -98,11 +99,7 @@ def main() -> None:
                             args.iterations)
             per_device_baseline = per_device_baseline or row["steps_per_s"] / devices
             emit(label, devices, row, per_device_baseline)
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out, "a") as f:
-            f.write(text + "\n")
+    finish_report(lines, args.out)
 
 
 if __name__ == "__main__":

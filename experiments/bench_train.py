@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import subprocess
 import time
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from mjx_irl import train
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import make
 from mjx_irl.irl.config import IRLHyperparams
+from report import finish_report, git_commit  # experiments/report.py
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demos"
 
@@ -72,8 +72,7 @@ def main() -> None:
     parser.add_argument("--sweep-members", type=int, default=0)
     parser.add_argument("--out")
     args = parser.parse_args()
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    lines = [f"### Training throughput — {jax.devices()[0].device_kind}, {datetime.date.today()}, commit {commit}",
+    lines = [f"### Training throughput — {jax.devices()[0].device_kind}, {datetime.date.today()}, commit {git_commit()}",
              "", "| task | method | trajectories/iter | members | s/iteration | env steps/s | first call s |",
              "|---|---|---|---|---|---|---|"]
 
@@ -93,11 +92,7 @@ def main() -> None:
         speedup = args.sweep_members * single["seconds_per_iteration"] / swept["seconds_per_iteration"]
         lines.append(f"\n{args.sweep_members}-member sweep vs the same runs one after another: {speedup:.1f}x")
         print(lines[-1], flush=True)
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        with open(args.out, "a") as f:
-            f.write(text + "\n")
+    finish_report(lines, args.out)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,6 @@ trainer's structures (``train.FixedReward``), e.g. for ``python -m mjx_irl.run -
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import os
@@ -47,7 +46,7 @@ import numpy as np
 import mjx_irl
 from mjx_irl import cli
 from mjx_irl.cli import UsageError
-from mjx_irl.rl.policy import PolicyParams, load_policy_npz, save_policy_npz
+from mjx_irl.rl.policy import PolicyParams, save_policy_npz
 
 FORMAT = "mjx_irl-export"
 FORMAT_VERSION = 1
