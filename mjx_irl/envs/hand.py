@@ -14,9 +14,9 @@ Edits common to all tasks (each changes what is said, nothing else):
   its edge, things rest at z = 0 instead of falling to the floor. Planes collide cheaply with every primitive,
   cylinders included, which boxes do not in MJX.
 - Margins of pairs that MJX handles with its convex (GJK/EPA) path are set to 0: MJX registers those contacts only on
-  penetration, so a margin there would make CPU MuJoCo and MJX disagree (measured: ~0.7 mm in resting height).
+  penetration, so a margin there would make CPU MuJoCo and MJX disagree (findings note: ~0.7 mm in resting height).
 - ``noslip_iterations = 0``: MJX ignores noslip; setting it to 0 makes CPU MuJoCo simulate the same thing.
-- Newton solver iterations and line-search iterations from ``SimConfig`` (the shipped 20/50 cost 3-5x more).
+- Newton solver iterations and line-search iterations from ``SimConfig`` (findings note: the shipped 20/50 cost 3-5x more).
 - Sensors the envs do not read are removed (only hammer reads its nail touch sensor).
 
 Task parameters that the reference reset writes into the *model* (board height, door frame position, pen target
