@@ -6,13 +6,15 @@
 Each measurement jit-compiles a ``lax.scan`` of ``--steps`` env steps of ``vmap(step)`` under uniform random actions
 in [-1, 1] (drawn inside the compiled function), runs it once to warm up, then times ``--repeats`` runs and reports
 the median (env steps/s = batch * steps / seconds; one env step = 5 physics substeps). ``--variants`` also times
-hammer at one batch size under alternative solver settings (each setting's gain goes into RESULTS.md).
+``--variant-tasks`` at one batch size under alternative settings (each setting's gain goes into RESULTS.md).
+All programs are compiled first, concurrently (``--compile-workers``), then timed one at a time.
 ``--reference`` times the Gymnasium-Robotics env on one CPU core.
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import dataclasses
 import datetime
 import os
@@ -24,21 +26,34 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_irl.envs import SimConfig, make
+from mjx_irl.envs.hand import mjx
 from report import finish_report, git_commit  # experiments/report.py
 
 VARIANTS = {
-    "default": {},
+    "no contact cap": {"max_contact_points": -1},
+    "contact cap 24": {"max_contact_points": 24},
+    "contact cap 16": {"max_contact_points": 16},
     "ls_iterations=8": {"ls_iterations": 8},
-    "ls_iterations=16": {"ls_iterations": 16},
     "no hand self-collisions": {"hand_self_collisions": False},
-    "solver_iterations=2": {"solver_iterations": 2},
 }
 
 
-def time_env(task: str, batch: int, steps: int, repeats: int, sim: SimConfig = SimConfig()) -> dict:
-    env = make(task, sim)
+@dataclasses.dataclass
+class Job:
+    task: str
+    batch: int
+    setting: str
+    sim: SimConfig
+    env: object = None
+    compiled: object = None
+    compile_s: float = 0.0
 
-    @jax.jit
+
+def compile_job(job: Job, steps: int) -> Job:
+    """Trace and compile (ahead of time) a scan of ``steps`` env steps of ``vmap(step)`` at ``job.batch``."""
+    env = make(job.task, job.sim)
+    batch = job.batch
+
     def run(key):
         states = jax.vmap(env.reset)(jax.random.split(key, batch))
 
@@ -51,24 +66,34 @@ def time_env(task: str, batch: int, steps: int, repeats: int, sim: SimConfig = S
         return rewards, jnp.all(jnp.isfinite(states.data.qpos))
 
     start = time.perf_counter()
-    jax.block_until_ready(run(jax.random.PRNGKey(0)))
-    compile_s = time.perf_counter() - start
+    job.compiled = jax.jit(run).lower(jax.random.PRNGKey(0)).compile()
+    job.compile_s = time.perf_counter() - start
+    job.env = env
+    return job
+
+
+def time_job(job: Job, steps: int, repeats: int) -> dict:
+    jax.block_until_ready(job.compiled(jax.random.PRNGKey(0)))  # warm-up run
     times = []
     finite = True
     for r in range(repeats):
         start = time.perf_counter()
-        _, ok = jax.block_until_ready(run(jax.random.PRNGKey(r + 1)))
+        _, ok = jax.block_until_ready(job.compiled(jax.random.PRNGKey(r + 1)))
         times.append(time.perf_counter() - start)
         finite &= bool(ok)
     # The timed region includes the batched reset (one mjx.forward per env), < 1/steps of the work.
     seconds = statistics.median(times)
+    data = mjx.make_data(job.env.mjx_model)
     return {
-        "task": task,
-        "batch": batch,
-        "steps_per_s": batch * steps / seconds,
-        "compile_s": compile_s,
+        "task": job.task,
+        "setting": job.setting,
+        "batch": job.batch,
+        "steps_per_s": job.batch * steps / seconds,
+        "compile_s": job.compile_s,
         "finite": finite,
-        "contact_slots": int(env.mjx_model.npair),
+        "contact_pairs": int(job.env.mj_model.npair),
+        "contact_slots": int(data._impl.contact.dist.shape[0]),
+        "constraint_rows": int(data._impl.efc_J.shape[0]),
     }
 
 
@@ -91,31 +116,38 @@ def main() -> None:
     parser.add_argument("--batches", default="1024,4096,16384")
     parser.add_argument("--steps", type=int, default=50, help="env steps per timed run (default: 50)")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--variants", action="store_true", help="time hammer under alternative solver settings")
+    parser.add_argument("--variants", action="store_true", help="also time the settings of VARIANTS")
+    parser.add_argument("--variant-tasks", default="hammer,relocate", help="tasks timed under --variants")
     parser.add_argument("--variant-batch", type=int, default=8192)
+    parser.add_argument("--compile-workers", type=int, default=8, help="programs compiled at once (default: 8)")
     parser.add_argument("--reference", action="store_true", help="time the reference CPU env on one core")
     parser.add_argument("--out", help="append the Markdown table to this file")
     args = parser.parse_args()
 
     device = jax.devices()[0].device_kind
-    lines = [f"### Env throughput — {device}, {datetime.date.today()}, commit {git_commit()}", "",
-             "| task | setting | batch | env steps/s | compile s | contact pairs | finite |",
-             "|---|---|---|---|---|---|---|"]
+    flags = os.environ.get("XLA_FLAGS", "")
+    lines = [f"### Env throughput — {device}, {datetime.date.today()}, commit {git_commit()}"
+             + (f", XLA_FLAGS={flags}" if flags else ""), "",
+             "| task | setting | batch | env steps/s | compile s | contact pairs | contact slots | constraint rows "
+             "| finite |", "|---|---|---|---|---|---|---|---|---|"]
 
-    def emit(row, setting):
-        lines.append(f"| {row['task']} | {setting} | {row['batch']} | {row['steps_per_s']:,.0f} | "
-                     f"{row['compile_s']:.0f} | {row['contact_slots']} | {row['finite']} |")
-        print(lines[-1], flush=True)
-
-    for task in args.tasks.split(","):
-        for batch in (int(b) for b in args.batches.split(",")):
-            emit(time_env(task, batch, args.steps, args.repeats), "default")
+    jobs = [Job(task, batch, "default", SimConfig())
+            for task in args.tasks.split(",") for batch in (int(b) for b in args.batches.split(","))]
     if args.variants:
-        for name, overrides in VARIANTS.items():
-            if name == "default":
-                continue
-            sim = dataclasses.replace(SimConfig(), **overrides)
-            emit(time_env("hammer", args.variant_batch, args.steps, args.repeats, sim), name)
+        jobs += [Job(task, args.variant_batch, name, dataclasses.replace(SimConfig(), **overrides))
+                 for task in args.variant_tasks.split(",") for name, overrides in VARIANTS.items()]
+    # XLA compiles outside the GIL: compiling all programs at once takes about as long as the slowest one.
+    start = time.perf_counter()
+    with concurrent.futures.ThreadPoolExecutor(args.compile_workers) as pool:
+        jobs = list(pool.map(lambda job: compile_job(job, args.steps), jobs))
+    print(f"compiled {len(jobs)} programs in {time.perf_counter() - start:.0f} s", flush=True)
+    for job in jobs:
+        row = time_job(job, args.steps, args.repeats)
+        lines.append(f"| {row['task']} | {row['setting']} | {row['batch']} | {row['steps_per_s']:,.0f} | "
+                     f"{row['compile_s']:.0f} | {row['contact_pairs']} | {row['contact_slots']} | "
+                     f"{row['constraint_rows']} | {row['finite']} |")
+        print(lines[-1], flush=True)
+        job.compiled = None  # free the executable before the next one runs
     if args.reference:
         lines += ["", "| task | reference CPU env steps/s (1 core) |", "|---|---|"]
         for task in args.tasks.split(","):

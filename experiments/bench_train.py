@@ -5,7 +5,7 @@
 
 For each method and trajectories-per-iteration it compiles ``make_train``'s ``train_step`` (rollout on MJX, GAE,
 value fit, NPG step, and for IRL methods noise samples, discriminator fit and reward normalisation), runs one
-iteration to warm up, times ``--iterations`` more and reports env steps/s = trajectories * horizon / s (issue
+iteration to warm up (all programs are compiled first, concurrently), times ``--iterations`` more and reports env steps/s = trajectories * horizon / s (issue
 targets: >= 80K env steps/s for DAPG on one H100). ``--sweep-members M`` also times M (beta, omega) members of
 ``ours`` vmapped in one program against one member run M times one after another (issue target: M = 8 at >= 5x).
 Needs the GPU for paper-sized batches; prints one Markdown table (appended to --out).
@@ -14,6 +14,8 @@ Needs the GPU for paper-sized batches; prints one Markdown table (appended to --
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
+import dataclasses
 import datetime
 import time
 from pathlib import Path
@@ -30,37 +32,52 @@ from report import finish_report, git_commit  # experiments/report.py
 ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demos"
 
 
-def _timed(step, state, iterations: int) -> tuple[float, float]:
-    start = time.perf_counter()
-    state, metrics = jax.block_until_ready(step(state))
-    compile_and_first = time.perf_counter() - start
-    start = time.perf_counter()
-    for _ in range(iterations):
-        state, metrics = step(state)
-    jax.block_until_ready(metrics)
-    return (time.perf_counter() - start) / iterations, compile_and_first
+@dataclasses.dataclass
+class Job:
+    task: str
+    method: str
+    trajectories: int
+    members: int = 0  # 0: one run; M: M (beta, omega) members vmapped in one program
+    compiled: object = None
+    state: object = None
+    compile_s: float = 0.0
 
 
-def bench(task: str, method: str, trajectories: int, iterations: int, members: int = 0) -> dict:
-    env = make(task)
-    demos = train.demos_for_training(load_demos(ASSETS / f"{task}.npz", task=task), env.episode_length)
-    config = train.TrainConfig(task=task, method=method, num_trajectories=trajectories)
+def compile_job(job: Job) -> Job:
+    """Build the run's initial state and compile (ahead of time) its ``train_step``."""
+    env = make(job.task)
+    demos = train.demos_for_training(load_demos(ASSETS / f"{job.task}.npz", task=job.task), env.episode_length)
+    config = train.TrainConfig(task=job.task, method=job.method, num_trajectories=job.trajectories)
     init_fn, train_step = train.make_train(config, env, demos)
     key = jax.random.PRNGKey(0)
-    if members:
-        keys = jax.random.split(key, members)
+    start = time.perf_counter()
+    if job.members:
         hparams = IRLHyperparams(
-            reward_norm_step=jnp.linspace(0.0, 0.005, members, dtype=jnp.float32),
-            noise_sample_ratio=jnp.full((members,), 0.2, jnp.float32),
+            reward_norm_step=jnp.linspace(0.0, 0.005, job.members, dtype=jnp.float32),
+            noise_sample_ratio=jnp.full((job.members,), 0.2, jnp.float32),
         )
-        state = jax.jit(jax.vmap(init_fn))(keys, hparams)
-        seconds, first = _timed(jax.jit(jax.vmap(train_step)), state, iterations)
+        job.state = jax.jit(jax.vmap(init_fn))(jax.random.split(key, job.members), hparams)
+        step = jax.vmap(train_step)
     else:
-        state = jax.jit(init_fn)(key)
-        seconds, first = _timed(jax.jit(train_step), state, iterations)
-    steps = trajectories * env.episode_length * max(members, 1)
-    return {"task": task, "method": method, "trajectories": trajectories, "members": max(members, 1),
-            "seconds_per_iteration": seconds, "env_steps_per_s": steps / seconds, "first_call_s": first}
+        job.state = jax.jit(init_fn)(key)
+        step = train_step
+    job.compiled = jax.jit(step).lower(job.state).compile()
+    job.compile_s = time.perf_counter() - start
+    return job
+
+
+def time_job(job: Job, iterations: int, horizon: int) -> dict:
+    state, metrics = jax.block_until_ready(job.compiled(job.state))  # warm-up iteration
+    start = time.perf_counter()
+    for _ in range(iterations):
+        state, metrics = job.compiled(state)
+    jax.block_until_ready(metrics)
+    seconds = (time.perf_counter() - start) / iterations
+    members = max(job.members, 1)
+    job.compiled = job.state = None  # free the program and its buffers before the next job
+    return {"task": job.task, "method": job.method, "trajectories": job.trajectories, "members": members,
+            "seconds_per_iteration": seconds, "env_steps_per_s": job.trajectories * horizon * members / seconds,
+            "compile_s": job.compile_s}
 
 
 def main() -> None:
@@ -70,27 +87,40 @@ def main() -> None:
     parser.add_argument("--trajectories", default="200,1024")
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--sweep-members", type=int, default=0)
+    parser.add_argument("--compile-workers", type=int, default=8, help="programs compiled at once (default: 8)")
     parser.add_argument("--out")
     args = parser.parse_args()
     lines = [f"### Training throughput — {jax.devices()[0].device_kind}, {datetime.date.today()}, commit {git_commit()}",
-             "", "| task | method | trajectories/iter | members | s/iteration | env steps/s | first call s |",
+             "", "| task | method | trajectories/iter | members | s/iteration | env steps/s | compile s |",
              "|---|---|---|---|---|---|---|"]
 
     def emit(r):
         lines.append(f"| {r['task']} | {r['method']} | {r['trajectories']} | {r['members']} | "
-                     f"{r['seconds_per_iteration']:.2f} | {r['env_steps_per_s']:,.0f} | {r['first_call_s']:.0f} |")
+                     f"{r['seconds_per_iteration']:.2f} | {r['env_steps_per_s']:,.0f} | {r['compile_s']:.0f} |")
         print(lines[-1], flush=True)
 
-    for method in args.methods.split(","):
-        for n in (int(x) for x in args.trajectories.split(",")):
-            emit(bench(args.task, method, n, args.iterations))
+    jobs = [Job(args.task, method, int(n)) for method in args.methods.split(",") for n in args.trajectories.split(",")]
+    sweep_n = int(args.trajectories.split(",")[0])
     if args.sweep_members:
-        n = int(args.trajectories.split(",")[0])
-        single = bench(args.task, "ours", n, args.iterations)
-        swept = bench(args.task, "ours", n, args.iterations, members=args.sweep_members)
-        emit(swept)
+        if not any(j.method == "ours" and j.trajectories == sweep_n for j in jobs):
+            jobs.append(Job(args.task, "ours", sweep_n))
+        jobs.append(Job(args.task, "ours", sweep_n, members=args.sweep_members))
+    # XLA compiles outside the GIL: all programs compile at once, then each is timed alone.
+    start = time.perf_counter()
+    with concurrent.futures.ThreadPoolExecutor(args.compile_workers) as pool:
+        jobs = list(pool.map(compile_job, jobs))
+    print(f"compiled {len(jobs)} programs in {time.perf_counter() - start:.0f} s", flush=True)
+    horizon = make(args.task).episode_length
+    results = []
+    for job in jobs:
+        results.append(time_job(job, args.iterations, horizon))
+        emit(results[-1])
+    if args.sweep_members:
+        single = next(r for r in results if r["method"] == "ours" and r["members"] == 1 and r["trajectories"] == sweep_n)
+        swept = results[-1]
         speedup = args.sweep_members * single["seconds_per_iteration"] / swept["seconds_per_iteration"]
-        lines.append(f"\n{args.sweep_members}-member sweep vs the same runs one after another: {speedup:.1f}x")
+        lines.append(f"\n{args.sweep_members}-member sweep vs the same runs one after another (per iteration, "
+                     f"compilation excluded): {speedup:.1f}x")
         print(lines[-1], flush=True)
     finish_report(lines, args.out)
 

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_irl.envs import TASKS, make
+from mjx_irl.envs import TASKS, SimConfig, make
 from mjx_irl.envs.reference import evaluate_at_state, make_reference, set_state, v0_reward
 
 NUM_RESET_STATES = 5
@@ -43,6 +43,12 @@ def _pair(task):
         return env.step(env.init_state(qpos, qvel, params), action)
 
     return env, ref, evaluate, one_step
+
+
+@functools.cache
+def _one_step_with(task, sim):
+    env = make(task, sim)
+    return env, jax.jit(lambda qpos, qvel, params, action: env.step(env.init_state(qpos, qvel, params), action))
 
 
 @functools.cache
@@ -123,6 +129,32 @@ def test_reset_distribution_matches_reference(task):
         np.testing.assert_allclose(ours.min(0), theirs.min(0), atol=0.03 * spread.max() + 1e-6, err_msg=name)
         np.testing.assert_allclose(ours.max(0), theirs.max(0), atol=0.03 * spread.max() + 1e-6, err_msg=name)
         np.testing.assert_allclose(ours.mean(0), theirs.mean(0), atol=0.1 * spread.max() + 1e-6, err_msg=name)
+
+
+def test_contact_cap_changes_nothing_until_reached():
+    """The default contact cap (32 per condim) against no cap, and a cap of 2 that the states exceed.
+
+    Relocate's 20 parity states include fingers pressed into the table and the ball. Uncapped and capped steps
+    agree to float32 round-off (the cap reorders the contacts the solver sums over) unless the cap-reached flag is
+    set; with a cap of 2 the flag is set in some states, and there the step differs.
+    """
+    task = "relocate"
+    states, actions = _states(task)
+    results = {}
+    for cap in (-1, 2, SimConfig().max_contact_points):
+        env, one_step = _one_step_with(task, SimConfig(max_contact_points=cap))
+        results[cap] = [one_step(*_ours(env, s), jnp.asarray(a)) for s, a in zip(states, actions)]
+    for uncapped, capped in zip(results[-1], results[SimConfig().max_contact_points]):
+        assert not bool(capped.metrics["contact_cap_reached"]) and not bool(uncapped.metrics["contact_cap_reached"])
+        np.testing.assert_allclose(np.asarray(capped.data.qpos), np.asarray(uncapped.data.qpos), atol=1e-5)
+    reached = [bool(r.metrics["contact_cap_reached"]) for r in results[2]]
+    assert 0 < sum(reached) < len(reached)
+    for uncapped, capped, hit in zip(results[-1], results[2], reached):
+        diff = float(np.max(np.abs(np.asarray(capped.data.qpos) - np.asarray(uncapped.data.qpos))))
+        if not hit:
+            assert diff < 1e-5
+    assert max(float(np.max(np.abs(np.asarray(c.data.qpos) - np.asarray(u.data.qpos))))
+               for u, c, hit in zip(results[-1], results[2], reached) if hit) > 1e-4
 
 
 def test_unknown_task_lists_the_four():

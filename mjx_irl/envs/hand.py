@@ -18,6 +18,11 @@ Edits common to all tasks (each changes what is said, nothing else):
 - ``noslip_iterations = 0``: MJX ignores noslip; setting it to 0 makes CPU MuJoCo simulate the same thing.
 - Newton solver iterations and line-search iterations from ``SimConfig`` (findings note: the shipped 20/50 cost 3-5x more).
 - Sensors the envs do not read are removed (only hammer reads its nail touch sensor).
+- A contact cap (``SimConfig.max_contact_points``): MJX gives every pair its fixed contact slots and the solver
+  works on all of them, touching or not (hammer: 171 slots, 934 constraint rows). The cap keeps, per contact
+  dimension, only the deepest ``max_contact_points`` slots for the solver. While fewer contacts than that are
+  active, nothing changes (an inactive slot exerts no force); ``metrics["contact_cap_reached"]`` says when a
+  capped group was full, i.e. when a contact may have been dropped.
 
 Task parameters that the reference reset writes into the *model* (board height, door frame position, pen target
 orientation, relocate object start and target) stay model fields: each env carries its values in ``State.info``
@@ -79,6 +84,9 @@ class SimConfig:
     solver_iterations: int = 4  # findings: 4 Newton iterations suffice for all DAPG experts (shipped: 20)
     ls_iterations: int = 12  # findings: 8 breaks the hammer expert (5 %), 12 and 16 keep it at 100 % (shipped: 50)
     hand_self_collisions: bool = True  # the 19 finger-finger pairs the shipped model lists explicitly
+    # ours (RESULTS.md, "contact cap"): at most this many contacts of each condim reach the solver, the deepest
+    # first (MJX's ``max_contact_points``); the most ever active at once was 15 (hammer expert). -1: no cap.
+    max_contact_points: int = 32
 
 
 def reference_model(task: str) -> mujoco.MjModel:
@@ -181,6 +189,8 @@ def build_model(
     spec.option.noslip_iterations = 0
     spec.option.iterations = sim.solver_iterations
     spec.option.ls_iterations = sim.ls_iterations
+    if sim.max_contact_points >= 0:
+        spec.add_numeric(name="max_contact_points", data=[sim.max_contact_points])  # read by MJX's collision
     model = spec.compile()
     set_reference_actuation(model)
     return model
@@ -218,6 +228,14 @@ class AdroitHandEnv:
         self._act_mean = jnp.asarray(ctrlrange.mean(axis=1), jnp.float32)
         self._act_rng = jnp.asarray(0.5 * (ctrlrange[:, 1] - ctrlrange[:, 0]), jnp.float32)
         self._init_qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
+        # Contact slots of each condim group that the cap cut to exactly max_contact_points (MJX keeps the contact
+        # arrays of its jax implementation in ``Data._impl``; their layout, grouped by condim, is static).
+        dims = np.asarray(mjx.make_data(self.mjx_model)._impl.contact.dim)
+        cap = sim.max_contact_points
+        self._capped_slots = tuple(
+            np.flatnonzero(dims == c) for c in np.unique(dims) if cap >= 0 and np.sum(dims == c) == cap
+        )
+        self._widest_margin = float(np.max(self.mj_model.pair_margin, initial=0.0))  # MJX: includemargin = margin
 
     # --- task hooks -------------------------------------------------------------------------------------------
     def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:
@@ -255,7 +273,7 @@ class AdroitHandEnv:
         data = self.make_data(qpos, qvel, params)
         obs, _, goal = self.observe(data, params)
         info = dict(params, truncation=jnp.bool_(False), nan_action=jnp.bool_(False))
-        metrics = {"goal_achieved": goal, "step": jnp.int32(0)}
+        metrics = {"goal_achieved": goal, "step": jnp.int32(0), "contact_cap_reached": jnp.bool_(False)}
         return State(data, obs, jnp.float32(0.0), jnp.bool_(False), metrics, info)
 
     def initial_qpos_qvel(self, params: dict[str, jax.Array]) -> tuple[jax.Array, jax.Array]:
@@ -286,15 +304,32 @@ class AdroitHandEnv:
         data = state.data.replace(ctrl=ctrl.astype(state.data.ctrl.dtype))
         params = {k: v for k, v in state.info.items() if k not in ("truncation", "nan_action")}
         model = self.task_model(params)
-        data = jax.lax.fori_loop(0, FRAME_SKIP, lambda _, d: mjx.step(model, d), data)
+
+        def substep(_, carry):
+            d, cap_reached = carry
+            d = mjx.step(model, d)
+            return d, cap_reached | self.contact_cap_reached(d)
+
+        data, cap_reached = jax.lax.fori_loop(0, FRAME_SKIP, substep, (data, jnp.bool_(False)))
         obs, reward, goal = self.observe(data, params)
         step = state.metrics["step"] + 1
         done = step >= self.episode_length
         info = dict(state.info, truncation=done, nan_action=jnp.any(nan))
-        metrics = dict(state.metrics, goal_achieved=goal, step=step)
+        metrics = dict(state.metrics, goal_achieved=goal, step=step, contact_cap_reached=cap_reached)
         return state.replace(
             data=data, obs=obs, reward=reward.astype(jnp.float32), done=done, metrics=metrics, info=info
         )
+
+    def contact_cap_reached(self, data: mjx.Data) -> jax.Array:
+        """True when a capped condim group may have dropped an active contact.
+
+        The cap keeps the deepest slots, and a slot is active when its distance is below its pair's margin, which
+        differs between pairs; so a group counts as full when every kept slot lies within the widest margin of any
+        pair. While this is False, the capped model computes exactly what the uncapped one does.
+        """
+        dist = data._impl.contact.dist
+        full = [jnp.all(dist[slots] < self._widest_margin) for slots in self._capped_slots]
+        return jnp.any(jnp.stack(full)) if full else jnp.bool_(False)
 
     def from_reference_state(self, state: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, dict]:
         """(qpos, qvel, params) of ours for a reference ``get_env_state()`` dict (DAPG ``init_state_dict``)."""
