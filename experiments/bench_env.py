@@ -7,7 +7,7 @@ Each measurement jit-compiles a ``lax.scan`` of ``--steps`` env steps of ``vmap(
 in [-1, 1] (drawn inside the compiled function), runs it once to warm up, then times ``--repeats`` runs and reports
 the median (env steps/s = batch * steps / seconds; one env step = 5 physics substeps). ``--variants`` also times
 ``--variant-tasks`` at one batch size under alternative settings (each setting's gain goes into RESULTS.md).
-All programs are compiled first, concurrently (``--compile-workers``), then timed one at a time.
+All programs are compiled first, a few at a time (``--compile-workers``), then timed one at a time.
 ``--reference`` times the Gymnasium-Robotics env on one CPU core.
 """
 
@@ -113,13 +113,15 @@ def time_reference(task: str, steps: int = 2000) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", default="hammer,door,pen,relocate")
-    parser.add_argument("--batches", default="1024,4096,16384")
+    parser.add_argument("--batches", default="1024,4096,16384", help="MJX batch sizes ('' for none)")
     parser.add_argument("--steps", type=int, default=50, help="env steps per timed run (default: 50)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--variants", action="store_true", help="also time the settings of VARIANTS")
     parser.add_argument("--variant-tasks", default="hammer,relocate", help="tasks timed under --variants")
     parser.add_argument("--variant-batch", type=int, default=8192)
-    parser.add_argument("--compile-workers", type=int, default=8, help="programs compiled at once (default: 8)")
+    # H100, 2026-12-14 (RESULTS.md): 2 env programs compiled together in 69 s, but 22 on 16 threads did not finish
+    # in 430 s, nor 5 training steps on 8 threads in 510 s (XLA autotunes on the one GPU). Keep this small.
+    parser.add_argument("--compile-workers", type=int, default=2, help="programs compiled at once (default: 2)")
     parser.add_argument("--reference", action="store_true", help="time the reference CPU env on one core")
     parser.add_argument("--out", help="append the Markdown table to this file")
     args = parser.parse_args()
@@ -132,11 +134,11 @@ def main() -> None:
              "| finite |", "|---|---|---|---|---|---|---|---|---|"]
 
     jobs = [Job(task, batch, "default", SimConfig())
-            for task in args.tasks.split(",") for batch in (int(b) for b in args.batches.split(","))]
+            for task in args.tasks.split(",") for batch in (int(b) for b in args.batches.split(",") if b)]
     if args.variants:
         jobs += [Job(task, args.variant_batch, name, dataclasses.replace(SimConfig(), **overrides))
                  for task in args.variant_tasks.split(",") for name, overrides in VARIANTS.items()]
-    # XLA compiles outside the GIL: compiling all programs at once takes about as long as the slowest one.
+    # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers).
     start = time.perf_counter()
     with concurrent.futures.ThreadPoolExecutor(args.compile_workers) as pool:
         jobs = list(pool.map(lambda job: compile_job(job, args.steps), jobs))

@@ -9,8 +9,8 @@ when it was written; it was only smoke-tested on CPU with simulated devices
 --num-envs 4 --members-per-device 2``), which says nothing about GPU speed.
 
 Rows, for every device count D in ``--devices`` that ``jax.local_devices()`` offers:
-  * ``single run``: one member (the training step of a plain run). A single run uses one device whatever D
-    is (its env batch is not split: ``mjx_irl.parallel``), so this row is measured once, as the baseline.
+  * ``single run``: one member (the training step of a plain run), its env batch split over D devices
+    (``parallel.env_mesh``, as ``--devices D`` does for a one-member run); fixed work, split finer.
   * ``sweep, weak``: ``members-per-device x D`` members sharded over D devices (``parallel.jit_member_step``);
     ideal scaling keeps the time per iteration constant and multiplies env steps/s by D.
   * ``sweep, strong``: ``members-per-device x max(D)`` members over D devices (fixed work, split finer).
@@ -33,25 +33,29 @@ from mjx_irl import parallel, run
 from report import finish_report  # experiments/report.py
 
 
-def build(task: str, method: str, num_envs: int, members: int) -> run.Trainer:
+def build(task: str, method: str, num_envs: int, members: int, env_mesh=None) -> run.Trainer:
     demos = None if method == "npg" else str(run.SHIPPED_DEMOS_DIR / f"{task}.npz")
     if task in run.TEST_TASKS and demos is not None:
         raise SystemExit(f"no shipped demonstrations for {task}; use --method npg")
     options = run.RunOptions(task=task, method=method, preset="gpu", iterations=1, num_envs=num_envs,
                              checkpoint_every=1, seeds=tuple(range(members)), demos=demos)
-    return run.build_trainer(options, run.load_demo_set(options), None, None)
+    sharding = None if env_mesh is None else parallel.env_batch_sharding(env_mesh)
+    return run.build_trainer(options, run.load_demo_set(options), None, None, env_sharding=sharding)
 
 
-def time_step(trainer: run.Trainer, num_devices: int, iterations: int) -> dict:
-    """Median seconds of one compiled chunk step of all the trainer's members, split over ``num_devices``."""
-    mesh = parallel.member_mesh(num_devices) if num_devices > 1 else None
-    if mesh is not None:
+def time_step(trainer: run.Trainer, num_devices: int, iterations: int, env_mesh=None) -> dict:
+    """Median seconds of one compiled chunk step of all the trainer's members, split over ``num_devices``
+    (by member; or, with ``env_mesh``, the one member's env batch over that mesh)."""
+    mesh = env_mesh or (parallel.member_mesh(num_devices) if num_devices > 1 else None)
+    if mesh is not None and env_mesh is None:
         trainer = trainer.with_chunk_size(parallel.chunk_size_for_devices(trainer.num_members, num_devices))
     start = time.perf_counter()
     trainer, step = run.compile_step(trainer, estimate_chunk=False, mesh=mesh)
     compile_s = time.perf_counter() - start
     (state,) = trainer.initial_state()
-    if mesh is not None:
+    if env_mesh is not None:
+        state = jax.device_put(state, parallel.replicated_sharding(env_mesh))
+    elif mesh is not None:
         state = parallel.shard_members(state, mesh)
     state, _ = jax.block_until_ready(step(state))  # warm-up
     times = []
@@ -90,7 +94,12 @@ def main() -> None:
                      f"{efficiency} | {row['compile_s']:.0f} |")
         print(lines[-1], flush=True)
 
-    emit("single run", 1, time_step(build(args.task, args.method, args.num_envs, 1), 1, args.iterations), None)
+    single_baseline = None
+    for devices in counts:
+        mesh = parallel.env_mesh(devices) if devices > 1 else None
+        row = time_step(build(args.task, args.method, args.num_envs, 1, mesh), devices, args.iterations, mesh)
+        single_baseline = single_baseline or row["steps_per_s"] / devices
+        emit("single run", devices, row, single_baseline)
     sweeps = (("sweep, weak", lambda d: per_device * d), ("sweep, strong", lambda d: per_device * largest))
     for label, members_of in sweeps:
         per_device_baseline = None  # env steps/s per device at the smallest device count

@@ -4,10 +4,11 @@
         [--iterations 3] [--sweep-members 8] [--out results.md]
 
 For each method and trajectories-per-iteration it compiles ``make_train``'s ``train_step`` (rollout on MJX, GAE,
-value fit, NPG step, and for IRL methods noise samples, discriminator fit and reward normalisation), runs one
-iteration to warm up (all programs are compiled first, concurrently), times ``--iterations`` more and reports env steps/s = trajectories * horizon / s (issue
-targets: >= 80K env steps/s for DAPG on one H100). ``--sweep-members M`` also times M (beta, omega) members of
-``ours`` vmapped in one program against one member run M times one after another (issue target: M = 8 at >= 5x).
+value fit, NPG step, and for IRL methods noise samples, discriminator fit and reward normalisation); all programs
+are compiled first, a few at a time (``--compile-workers``). Each then runs one iteration to warm up and times
+``--iterations`` more, alone, and reports env steps/s = trajectories * horizon / s (issue targets: >= 80K env
+steps/s for DAPG on one H100). ``--sweep-members M`` also times M (beta, omega) members of ``ours`` vmapped in
+one program against one member run M times one after another (issue target: M = 8 at >= 5x).
 Needs the GPU for paper-sized batches; prints one Markdown table (appended to --out).
 """
 
@@ -87,7 +88,9 @@ def main() -> None:
     parser.add_argument("--trajectories", default="200,1024")
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--sweep-members", type=int, default=0)
-    parser.add_argument("--compile-workers", type=int, default=8, help="programs compiled at once (default: 8)")
+    # H100, 2026-12-14 (RESULTS.md): 2 env programs compiled together in 69 s, but 22 on 16 threads did not finish
+    # in 430 s, nor 5 training steps on 8 threads in 510 s (XLA autotunes on the one GPU). Keep this small.
+    parser.add_argument("--compile-workers", type=int, default=2, help="programs compiled at once (default: 2)")
     parser.add_argument("--out")
     args = parser.parse_args()
     lines = [f"### Training throughput — {jax.devices()[0].device_kind}, {datetime.date.today()}, commit {git_commit()}",
@@ -105,7 +108,7 @@ def main() -> None:
         if not any(j.method == "ours" and j.trajectories == sweep_n for j in jobs):
             jobs.append(Job(args.task, "ours", sweep_n))
         jobs.append(Job(args.task, "ours", sweep_n, members=args.sweep_members))
-    # XLA compiles outside the GIL: all programs compile at once, then each is timed alone.
+    # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers); each is timed alone.
     start = time.perf_counter()
     with concurrent.futures.ThreadPoolExecutor(args.compile_workers) as pool:
         jobs = list(pool.map(compile_job, jobs))

@@ -33,7 +33,9 @@ def main() -> None:
         result["policy"] = str(args.policy)
         results.append(result)
         print(f"{args.task:9s} {backend:7s} episodes {result['episodes']:4d}  success {result['success_rate']:6.1%}  "
-              f"return {result['return_mean']:9.1f} ± {result['return_std']:7.1f}  ({result['seconds']:.1f} s)",
+              f"return {result['return_mean']:9.1f} ± {result['return_std']:7.1f}  ({result['seconds']:.1f} s)"
+              + (f"  contact cap reached on {result['contact_cap_reached_fraction']:.2%} of steps"
+                 if "contact_cap_reached_fraction" in result else ""),
               flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))

@@ -33,6 +33,26 @@ _MAX_SEED = 2**32 - 1  # without jax_enable_x64, jax.random.key(2**32) silently 
 _MAX_SEED_COUNT = 65536  # guards against a typo such as 0-40000000 allocating millions of runs
 
 
+def enable_compilation_cache() -> str:
+    """Turn on JAX's persistent compilation cache and return its folder.
+
+    An MJX training step takes minutes to compile (measured: 1-4 min on 2 CPU cores; the env step alone 51-72 s
+    on an H100); with the cache, a
+    second run of the same configuration on the same machine and JAX version loads the compiled program instead.
+    The folder is ``$JAX_COMPILATION_CACHE_DIR`` if set, else ``$MJX_IRL_JAX_CACHE``, else
+    ``~/.cache/mjx_irl/jax``; programs that compiled in under 2 s are not stored.
+    """
+    import os
+
+    import jax
+
+    folder = jax.config.jax_compilation_cache_dir or os.environ.get(
+        "MJX_IRL_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "mjx_irl", "jax"))
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+    return folder
+
+
 class UsageError(argparse.ArgumentTypeError):
     """The user asked for something that cannot be done; reported as one line, exit status 2.
 

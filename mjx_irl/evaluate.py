@@ -61,7 +61,9 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0) -> dict:
     seconds = time.perf_counter() - start
     success = np.asarray(episode_success(traj.goal_achieved, success_min_steps(task)))
     returns = np.asarray(jnp.sum(traj.rewards, axis=0))
-    return _summary("mjx", task, success, returns, seconds, finite=bool(np.all(np.isfinite(np.asarray(traj.obs)))))
+    result = _summary("mjx", task, success, returns, seconds, finite=bool(np.all(np.isfinite(np.asarray(traj.obs)))))
+    result["contact_cap_reached_fraction"] = float(np.mean(np.asarray(traj.contact_cap_reached)))
+    return result
 
 
 def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0) -> dict:
@@ -251,7 +253,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", help="also write the result as JSON to this file")
     parser.add_argument("--video", help="also render one MJX episode to this file (.mp4, .gif; see above)")
     args = parser.parse_args(argv)
+    from mjx_irl.cli import enable_compilation_cache
     from mjx_irl.export import ExportError
+
+    enable_compilation_cache()  # before the first compilation
 
     try:
         _policy_path(args.policy)

@@ -10,9 +10,13 @@ metrics, (C,) each, are gathered (replicated on every device, so that every host
 C must be a multiple of D: ``chunk_size_for_devices`` rounds a chunk up, and ``mjx_irl.run`` fills the extra
 slots with copies of the last member, whose results it drops.
 
-What is not. A single run (one member) uses one device: its env batch is not split across devices
-(that would need sharding constraints or ``shard_map`` over the env-batch axis inside the rollout, the
-discriminator fit and the NPG / value gradients). Only sweeps and seeds are distributed.
+A single run (one member) instead splits its env batch: the rollout constrains its env states to
+``env_batch_sharding`` (a one-axis mesh, axis ``ENV_AXIS``), so device d simulates envs
+``d * N / D .. (d + 1) * N / D - 1`` of the N (``num_envs`` must be a multiple of D). Parameters, optimiser
+states and buffers are replicated (``jit_env_parallel_step``); XLA's sharding propagation partitions the
+work that follows the rollout and inserts the all-reduces of its sums (policy gradient, Fisher-vector
+products, value and discriminator losses, normaliser statistics) itself. Results differ from one device only
+by the order of those float32 sums.
 
 Several hosts. ``maybe_initialize_distributed`` starts ``jax.distributed`` when the launcher says so
 (``mjx_irl.run`` calls it first thing). The mesh is over the LOCAL devices of each process
@@ -32,6 +36,7 @@ import jax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 MEMBER_AXIS = "members"
+ENV_AXIS = "envs"
 # Environment variables that describe a multi-process launch explicitly (jax itself reads only the first).
 COORDINATOR_ENV = "JAX_COORDINATOR_ADDRESS"
 NUM_PROCESSES_ENV = "JAX_NUM_PROCESSES"
@@ -98,13 +103,17 @@ def devices_for_chunk(chunk_size: int, num_devices: int) -> int:
     return max(d for d in range(1, min(num_devices, chunk_size) + 1) if chunk_size % d == 0)
 
 
-def member_mesh(num_devices: int | None = None, devices: Sequence[jax.Device] | None = None) -> Mesh:
-    """A one-axis mesh (``MEMBER_AXIS``) over the first ``num_devices`` of ``devices`` (default: this process's)."""
+def _one_axis_mesh(axis: str, num_devices: int | None, devices: Sequence[jax.Device] | None) -> Mesh:
     devices = list(jax.local_devices() if devices is None else devices)
     num_devices = len(devices) if num_devices is None else num_devices
     if not 1 <= num_devices <= len(devices):
         raise ValueError(f"asked for {num_devices} devices of {len(devices)}")
-    return Mesh(devices[:num_devices], (MEMBER_AXIS,))
+    return Mesh(devices[:num_devices], (axis,))
+
+
+def member_mesh(num_devices: int | None = None, devices: Sequence[jax.Device] | None = None) -> Mesh:
+    """A one-axis mesh (``MEMBER_AXIS``) over the first ``num_devices`` of ``devices`` (default: this process's)."""
+    return _one_axis_mesh(MEMBER_AXIS, num_devices, devices)
 
 
 def member_sharding(mesh: Mesh) -> NamedSharding:
@@ -140,6 +149,28 @@ def jit_member_step(
     """
     by_member = member_sharding(mesh)
     return jax.jit(step_chunk, in_shardings=(by_member,), out_shardings=(by_member, replicated_sharding(mesh)),
+                   donate_argnums=donate_argnums)
+
+
+def env_mesh(num_devices: int | None = None, devices: Sequence[jax.Device] | None = None) -> Mesh:
+    """A one-axis mesh (``ENV_AXIS``) over the first ``num_devices`` of ``devices`` (default: this process's)."""
+    return _one_axis_mesh(ENV_AXIS, num_devices, devices)
+
+
+def env_batch_sharding(mesh: Mesh) -> NamedSharding:
+    """The env-batch axis (leading axis of every env-state leaf) split over an ``env_mesh``."""
+    return NamedSharding(mesh, PartitionSpec(ENV_AXIS))
+
+
+def jit_env_parallel_step(
+    step: Callable[[Any], tuple[Any, Mapping[str, jax.Array]]],
+    mesh: Mesh,
+    donate_argnums: tuple[int, ...] = (),
+) -> Callable[[Any], tuple[Any, Mapping[str, jax.Array]]]:
+    """``jax.jit(step)`` with the state and the metrics replicated over ``mesh``, for a ``step`` whose rollout
+    splits its env batch by ``env_batch_sharding(mesh)`` (``train.make_train(..., env_sharding=...)``)."""
+    everywhere = replicated_sharding(mesh)
+    return jax.jit(step, in_shardings=(everywhere,), out_shardings=(everywhere, everywhere),
                    donate_argnums=donate_argnums)
 
 

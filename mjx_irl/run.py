@@ -267,8 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
              "memory analysis); all on a CPU")
     add("--devices", type=_devices, metavar="N|auto",
         help="spread the members (sweep configurations x seeds) over N local devices, or all of them (auto); "
-             "each chunk is rounded up to a multiple of N with padding members. A single run uses one device "
-             "(its env batch is not split). Default 1 (mjx_irl/parallel.py)")
+             "each chunk is rounded up to a multiple of N with padding members. A single run (one member) "
+             "splits its env batch over the N devices instead (--num-envs a multiple of N). "
+             "Default 1 (mjx_irl/parallel.py)")
     add("--sleep-per-iteration", type=float, default=0.0, help=argparse.SUPPRESS)  # test hook (SIGKILL test)
     return parser
 
@@ -542,16 +543,19 @@ def compiled_bytes(compiled) -> float:
                  - stats.alias_size_in_bytes)
 
 
-def build_trainer(options: RunOptions, demo_set: DemoSet | None, fixed_reward, chunk_size: int | None) -> Trainer:
+def build_trainer(options: RunOptions, demo_set: DemoSet | None, fixed_reward, chunk_size: int | None,
+                  env_sharding: jax.sharding.Sharding | None = None) -> Trainer:
     """The env, the configuration and the vmapped pure functions of the run (nothing is compiled here).
 
-    ``chunk_size`` None puts all members in one chunk (``compile_step`` may shrink it).
+    ``chunk_size`` None puts all members in one chunk (``compile_step`` may shrink it). ``env_sharding``
+    splits each iteration's env batch over devices (``train.make_train``; single runs on several devices).
     """
     env = make_env(options.task)
     config = train_config_of(options)
     demos = None if demo_set is None else train.demos_for_training(demo_set, env.episode_length)
     try:
-        init_fn, train_step = train.make_train(config, env, demos, fixed_reward=fixed_reward)
+        init_fn, train_step = train.make_train(config, env, demos, fixed_reward=fixed_reward,
+                                               env_sharding=env_sharding)
     except ValueError as error:  # e.g. demonstrations or a reward the trainer cannot use
         raise UsageError(f"cannot build the trainer: {error}") from None
     members = members_of(options)
@@ -564,11 +568,13 @@ def build_trainer(options: RunOptions, demo_set: DemoSet | None, fixed_reward, c
 def compile_step(trainer: Trainer, *, estimate_chunk: bool, mesh=None) -> tuple[Trainer, Callable]:
     """Compiles the chunk step once. With ``estimate_chunk`` on a GPU, first compiles it for all members
     and, if its memory analysis exceeds the free device memory, recompiles for the chunk size that fits.
-    With a ``mesh`` (``parallel.member_mesh``; chunk size a multiple of its size, no estimate) the members
-    of a chunk are split over its devices (``parallel.jit_member_step``)."""
+    With a ``mesh`` (no estimate) the work is split over its devices: the members of a chunk for a
+    ``parallel.member_mesh`` (chunk size a multiple of its size; ``parallel.jit_member_step``), the env batch
+    of a single run for a ``parallel.env_mesh`` (``parallel.jit_env_parallel_step``)."""
     donate = (0,) if jax.default_backend() == "gpu" else ()  # the CPU backend ignores donation, with a warning
     if mesh is not None:
-        jitted = parallel.jit_member_step(trainer.step_chunk, mesh, donate_argnums=donate)
+        split = parallel.jit_env_parallel_step if mesh.axis_names == (parallel.ENV_AXIS,) else parallel.jit_member_step
+        jitted = split(trainer.step_chunk, mesh, donate_argnums=donate)
         return trainer, jitted.lower(trainer.state_template()[0]).compile()
     jitted = jax.jit(trainer.step_chunk, donate_argnums=donate)
     compiled = jitted.lower(trainer.state_template()[0]).compile()
@@ -767,10 +773,17 @@ def prepare(args: argparse.Namespace) -> Prepared:
         raise UsageError(f"--devices: {error}") from None
     if saved_json is not None:  # the checkpoint's layout, padded beyond the members if it ran on several devices
         trainer = trainer.with_chunk_size(saved_json["chunk_size"])
-    elif devices > 1:
+    elif devices > 1 and trainer.num_members > 1:
         trainer = trainer.with_chunk_size(parallel.chunk_size_for_devices(
             trainer.config.chunk_size, min(devices, trainer.num_members)))
-    if devices > 1:
+    if devices > 1 and trainer.num_members == 1:  # a single run: split its env batch instead
+        _rejects(options.num_envs % devices != 0,
+                 f"--devices {devices}: a single run splits its {options.num_envs} envs over the devices; "
+                 f"give --num-envs as a multiple of {devices}")
+        mesh = parallel.env_mesh(devices)
+        trainer = build_trainer(options, demo_set, fixed_reward, trainer.config.chunk_size,
+                                env_sharding=parallel.env_batch_sharding(mesh))
+    elif devices > 1:
         chunk = trainer.config.chunk_size
         used = parallel.devices_for_chunk(chunk, devices)
         if used > 1:
@@ -798,7 +811,9 @@ def prepare(args: argparse.Namespace) -> Prepared:
     trainer, step = compile_step(trainer, estimate_chunk=estimate, mesh=mesh)
     if states is None:
         states = trainer.initial_state()
-    if mesh is not None:
+    if mesh is not None and mesh.axis_names == (parallel.ENV_AXIS,):
+        states = jax.device_put(states, parallel.replicated_sharding(mesh))
+    elif mesh is not None:
         states = tuple(parallel.shard_members(state, mesh) for state in states)
     return Prepared(trainer, step, states, start, out, resume=saved_json is not None, overwrite=args.overwrite)
 
@@ -841,6 +856,7 @@ def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.R
 
 def _train(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
+    cli.enable_compilation_cache()
     parallel.maybe_initialize_distributed()  # a no-op unless launched as one of several processes
     prepared = prepare(args)
     run_dir = execute(prepared, sleep_per_iteration=args.sleep_per_iteration)

@@ -254,10 +254,12 @@ def warm_start_stage(
     return clip_log_std(policy, config.policy.min_log_std), metrics
 
 
-def collect_stage(config: TrainConfig, env: Env, policy: PolicyParams, key: jax.Array) -> Trajectory:
-    """num_trajectories fresh episodes with sampled actions."""
+def collect_stage(config: TrainConfig, env: Env, policy: PolicyParams, key: jax.Array,
+                  env_sharding: jax.sharding.Sharding | None = None) -> Trajectory:
+    """num_trajectories fresh episodes with sampled actions (split over devices by ``env_sharding``)."""
     reset_key, action_key = jax.random.split(key)
-    return rollout(env, policy, jax.random.split(reset_key, config.num_trajectories), action_key)
+    return rollout(env, policy, jax.random.split(reset_key, config.num_trajectories), action_key,
+                   batch_sharding=env_sharding)
 
 
 def default_reward_metrics() -> dict[str, jax.Array]:
@@ -428,6 +430,8 @@ def rollout_metrics(config: TrainConfig, trajectory: Trajectory, rewards: jax.Ar
         "return_env_mean": jnp.mean(env_returns),
         "return_env_std": jnp.std(env_returns),
         "return_optimised_mean": optimised_return,
+        # Fraction of env steps whose physics may have dropped a contact (the env's contact cap was full).
+        "contact_cap_reached_fraction": jnp.mean(trajectory.contact_cap_reached.astype(jnp.float32)),
     }
 
 
@@ -476,6 +480,7 @@ def make_train(
     demos: Mapping[str, Any] | None = None,
     fixed_reward: FixedReward | None = None,
     reward_stage: RewardStage = engineered_reward_stage,
+    env_sharding: jax.sharding.Sharding | None = None,
 ) -> tuple[
     Callable[..., TrainState], Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]
 ]:
@@ -501,6 +506,9 @@ def make_train(
         Required by "dapg" and the IRL methods.
       fixed_reward: NPG/DAPG only: optimise this frozen learned reward instead of the env's.
       reward_stage: NPG/DAPG only: the reward the policy optimises (default: the env's engineered reward).
+      env_sharding: None (one device), or ``parallel.env_batch_sharding(mesh)``: each iteration's env batch
+        is split over the mesh's devices; jit ``train_step`` with the state replicated over the same mesh
+        (``parallel.jit_env_parallel_step``). Results change only by floating-point reduction order.
 
     ``init_fn``'s ``hyperparams`` None means ``IRLHyperparams.from_config(config.irl)``.
     """
@@ -546,7 +554,7 @@ def make_train(
 
     def train_step(state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         next_key, collect_key, reward_key, value_key = jax.random.split(state.key, 4)
-        trajectory = collect_stage(config, env, state.policy, collect_key)
+        trajectory = collect_stage(config, env, state.policy, collect_key, env_sharding)
         state, rewards, reward_metrics = reward_stage(state, trajectory, reward_key)
         advantages, targets = advantage_stage(config, state.value, trajectory, rewards)
         value, value_metrics = value_stage(config, state.value, trajectory, targets, value_key)

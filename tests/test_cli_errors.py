@@ -300,3 +300,20 @@ def test_subprocess_exit_statuses_and_stderr(tmp_path):
 
 if __name__ == "__main__":
     sys.exit(cli.main_guard(_demo_main, usage_errors=cli.USAGE_ERRORS + (DemoError,))())
+
+
+def test_compilation_cache_folder_follows_the_environment(tmp_path):
+    """JAX_COMPILATION_CACHE_DIR wins, then MJX_IRL_JAX_CACHE; a program compiled with the cache on is stored."""
+    script = ("import jax, jax.numpy as jnp, time; from mjx_irl.cli import enable_compilation_cache; "
+              "folder = enable_compilation_cache(); jax.config.update('jax_persistent_cache_min_compile_time_secs', 0); "
+              "jax.jit(lambda x: jnp.sin(x) * 3)(jnp.ones(7)).block_until_ready(); print(folder)")
+    env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR", "MJX_IRL_JAX_CACHE")}
+    ours = tmp_path / "ours"
+    out = subprocess.run([sys.executable, "-c", script], env={**env, "MJX_IRL_JAX_CACHE": str(ours)},
+                         capture_output=True, text=True, check=True).stdout.split()[-1]
+    assert out == str(ours) and any(ours.iterdir())
+    theirs = tmp_path / "theirs"
+    out = subprocess.run([sys.executable, "-c", script],
+                         env={**env, "MJX_IRL_JAX_CACHE": str(ours), "JAX_COMPILATION_CACHE_DIR": str(theirs)},
+                         capture_output=True, text=True, check=True).stdout.split()[-1]
+    assert out == str(theirs)

@@ -1,4 +1,4 @@
-"""Members sharded over devices (``mjx_irl.parallel``), on 2 simulated CPU devices.
+"""Members, and a single run's env batch, sharded over devices (``mjx_irl.parallel``), on 2 simulated CPU devices.
 
 The device count of the CPU backend is fixed when jax starts (``XLA_FLAGS``), so the sharded checks run in a
 subprocess that sets ``--xla_force_host_platform_device_count=2`` before importing jax. Its reference is the
@@ -125,8 +125,12 @@ def test_each_device_holds_its_share_of_the_members(two_device_result):
     assert result["metrics_replicated"]
 
 
+def _rows(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
+
+
 def _final_metrics(run_dir: Path) -> dict[int, dict]:
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    rows = _rows(run_dir)
     last = max(row["iteration"] for row in rows)
     return {row["seed"]: row for row in rows if row["iteration"] == last}
 
@@ -142,6 +146,92 @@ def test_cli_devices_flag_pads_the_members_and_matches_one_device(two_device_res
         for name in ("success_rate", "return_original", "value_loss", *SOLVE_METRICS):
             rtol = SOLVE_RTOL if name in SOLVE_METRICS else RTOL
             np.testing.assert_allclose(split[seed][name], row[name], rtol=rtol, atol=ATOL, err_msg=f"{seed} {name}")
+
+
+ENV_SPLIT_CHILD = textwrap.dedent("""
+    import dataclasses, json, sys
+    import jax
+    import numpy as np
+    from mjx_irl import parallel, run, train
+    from mjx_irl.rl.policy import PolicyConfig
+
+    built = run.train_config_of  # TINY_POLICY, as above
+    run.train_config_of = lambda options: dataclasses.replace(built(options), policy=PolicyConfig(hidden_sizes=(4,)))
+    demos, out_dir = sys.argv[1], sys.argv[2]
+    # one run of the paper's method (one member), 8 envs
+    options = run.RunOptions(task="point_mass", method="ours", preset="cpu-smoke", iterations=1, num_envs=8,
+                             checkpoint_every=2, seeds=(0,), demos=demos)
+    demo_set = run.load_demo_set(options)
+    mesh = parallel.env_mesh(2)
+    plain = run.build_trainer(options, demo_set, None, None)
+    split = run.build_trainer(options, demo_set, None, None, env_sharding=parallel.env_batch_sharding(mesh))
+    (initial,) = plain.initial_state()
+    _, plain_metrics = jax.jit(plain.step_chunk)(initial)
+    split_state, split_metrics = parallel.jit_env_parallel_step(split.step_chunk, mesh)(
+        jax.device_put(initial, parallel.replicated_sharding(mesh)))
+    result = {"plain": {k: np.asarray(v).tolist() for k, v in plain_metrics.items()},
+              "split": {k: np.asarray(v).tolist() for k, v in split_metrics.items()},
+              "state_replicated": all(leaf.sharding.is_fully_replicated for leaf in jax.tree.leaves(split_state))}
+    # where the rollout runs: (T, N, obs) observations, N split over the two devices
+    policy = jax.tree.map(lambda x: x[0], initial.policy)
+    collect = jax.jit(lambda p, k: train.collect_stage(split.config.train, split.env, p, k,
+                                                       parallel.env_batch_sharding(mesh)))
+    obs = collect(policy, jax.random.PRNGKey(0)).obs
+    result["obs_shards"] = sorted([shard.device.id, shard.index[1].start, shard.index[1].stop]
+                                  for shard in obs.addressable_shards)
+    # the paper's method from its BC warm start (see the test for why not npg)
+    for devices in ("1", "2"):
+        result[f"cli_status_{devices}"] = run.main([*sys.argv[3:], "--method", "ours", "--demos", demos,
+                                                   "--iterations", "1", "--seed", "0", "--num-envs", "8",
+                                                   "--devices", devices, "--out", f"{out_dir}/single{devices}"])
+    try:
+        result["cli_status_odd"] = run.main([*sys.argv[3:], "--method", "npg", "--iterations", "1", "--seed", "0",
+                                             "--num-envs", "7", "--devices", "2", "--out", f"{out_dir}/odd"])
+    except SystemExit as exit:  # usage errors leave through argparse's convention
+        result["cli_status_odd"] = exit.code
+    print("RESULT " + json.dumps(result))
+""")
+
+
+@pytest.fixture(scope="module")
+def env_split_result(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("env_split")
+    demos = point_mass_demos(tmp / "point_mass.npz")
+    env = {**cache_env(), "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
+    completed = subprocess.run([sys.executable, "-c", ENV_SPLIT_CHILD, str(demos), str(tmp), *TINY], cwd=REPO_ROOT,
+                               env=env, capture_output=True, text=True, timeout=300)
+    assert completed.returncode == 0, completed.stderr[-4000:]
+    line = next(line for line in completed.stdout.splitlines() if line.startswith("RESULT "))
+    return json.loads(line[len("RESULT "):]), tmp, completed.stderr
+
+
+def test_single_run_splits_its_env_batch_and_computes_what_one_device_does(env_split_result):
+    result, _, _ = env_split_result
+    assert result["obs_shards"] == [[0, 0, 4], [1, 4, 8]]  # envs 0-3 simulated on device 0, 4-7 on device 1
+    assert result["state_replicated"]  # parameters, optimiser states and buffers: a whole copy on each device
+    plain, split = result["plain"], result["split"]
+    assert plain.keys() == split.keys()
+    for name in plain.keys() - set(UNCOMPARED):
+        rtol = SOLVE_RTOL if name in SOLVE_METRICS else RTOL
+        np.testing.assert_allclose(split[name], plain[name], rtol=rtol, atol=ATOL, err_msg=name)
+
+
+def test_cli_single_run_on_two_devices_matches_one_device(env_split_result):
+    """``--devices 2`` on one run of ``ours`` against ``--devices 1``.
+
+    Not ``npg`` from scratch: there the tiny policy's Fisher matrix is so ill-conditioned that the split sums
+    move the CG solution (measured, 8 envs: step size 0.1 % apart, the step's KL 0.056 vs 0.078), while
+    ``ours`` starts from the BC warm start and agrees within SOLVE_RTOL.
+    """
+    result, tmp, stderr = env_split_result
+    assert result["cli_status_1"] == 0 and result["cli_status_2"] == 0
+    (single,), (split,) = (_rows(tmp / f"single{d}") for d in (1, 2))
+    for name in ("success_rate", "return_original", "value_loss", *SOLVE_METRICS):
+        rtol = SOLVE_RTOL if name in SOLVE_METRICS else RTOL
+        np.testing.assert_allclose(split[name], single[name], rtol=rtol, atol=ATOL, err_msg=name)
+    # 7 envs cannot be split over 2 devices: a one-line refusal, nothing written
+    assert result["cli_status_odd"] == 2 and not (tmp / "odd").exists()
+    assert "multiple of 2" in stderr
 
 
 def test_chunk_rounding_against_hand_values():

@@ -30,6 +30,8 @@ class Trajectory:
       done, truncation, goal_achieved: (T, N) bool, after step t.
       step: (T, N) int32 step index of ``obs`` (0 .. T-1 from a reset).
       log_probs: (T, N) log pi(action | obs) under the policy that acted.
+      contact_cap_reached: (T, N) bool, the step's physics may have dropped a contact (``AdroitHandEnv``'s
+        contact cap was full; always False for envs without one).
     """
 
     obs: jax.Array
@@ -41,6 +43,7 @@ class Trajectory:
     goal_achieved: jax.Array
     step: jax.Array
     log_probs: jax.Array
+    contact_cap_reached: jax.Array
 
 
 def rollout(
@@ -49,6 +52,7 @@ def rollout(
     env_states_or_keys: State | jax.Array,
     key: jax.Array,
     deterministic: bool = False,
+    batch_sharding: jax.sharding.Sharding | None = None,
 ) -> Trajectory:
     """Run N episodes of ``env.episode_length`` steps.
 
@@ -58,11 +62,17 @@ def rollout(
       env_states_or_keys: a batched ``State`` (leading axis N) to start from, or N PRNG keys to reset with.
       key: PRNG key for the action noise.
       deterministic: act with the mean action (evaluation) instead of sampling (static).
+      batch_sharding: None, or how to split the N envs over devices (``mjx_irl.parallel.env_batch_sharding``):
+        the env states are constrained to it at the reset and after every step, so each device simulates its
+        share of the batch; XLA partitions what follows (GAE, the gradients' sums) from there.
     """
+    constrain = (lambda tree: tree) if batch_sharding is None else (
+        lambda tree: jax.lax.with_sharding_constraint(tree, batch_sharding))
     if isinstance(env_states_or_keys, State):
         states = env_states_or_keys
     else:
-        states = jax.vmap(env.reset)(env_states_or_keys)
+        states = jax.vmap(env.reset)(constrain(env_states_or_keys))
+    states = constrain(states)
 
     def one_step(state: State, step_key: jax.Array):
         obs = state.obs
@@ -70,7 +80,7 @@ def rollout(
             actions = mean_action(policy_params, obs)
         else:
             actions = sample_action(policy_params, obs, step_key)
-        next_state = jax.vmap(env.step)(state, actions)
+        next_state = constrain(jax.vmap(env.step)(state, actions))
         record = Trajectory(
             obs=obs,
             actions=actions,
@@ -81,6 +91,9 @@ def rollout(
             goal_achieved=jnp.asarray(next_state.metrics["goal_achieved"], bool),
             step=jnp.asarray(state.metrics["step"], jnp.int32),
             log_probs=log_prob(policy_params, obs, actions),
+            contact_cap_reached=jnp.broadcast_to(
+                jnp.asarray(next_state.metrics.get("contact_cap_reached", False), bool), next_state.done.shape
+            ),
         )
         return next_state, record
 
