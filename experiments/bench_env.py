@@ -34,6 +34,7 @@ VARIANTS = {
     "contact cap 24": {"max_contact_points": 24},
     "contact cap 16": {"max_contact_points": 16},
     "ls_iterations=8": {"ls_iterations": 8},
+    "ls_iterations=6": {"ls_iterations": 6},  # matched 12 bit for bit in short CPU rollouts (RESULTS.md)
     "no hand self-collisions": {"hand_self_collisions": False},
 }
 

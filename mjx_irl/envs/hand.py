@@ -82,7 +82,9 @@ class SimConfig:
     """Solver settings. Defaults come from ../shared/notes/mjx-adroit-findings.md and experiments/RESULTS.md."""
 
     solver_iterations: int = 4  # findings: 4 Newton iterations suffice for all DAPG experts (shipped: 20)
-    ls_iterations: int = 12  # findings: 8 breaks the hammer expert (5 %), 12 and 16 keep it at 100 % (shipped: 50)
+    # findings (CPU MuJoCo): 8 breaks the hammer expert (5 %), 12 and 16 keep it at 100 % (shipped: 50). In MJX,
+    # 6 and 8 gave the same results as 12 (RESULTS.md); 12 stays until the GPU gain of fewer is measured.
+    ls_iterations: int = 12
     hand_self_collisions: bool = True  # the 19 finger-finger pairs the shipped model lists explicitly
     # ours (RESULTS.md, "contact cap"): at most this many contacts of each condim reach the solver, the deepest
     # first (MJX's ``max_contact_points``); the most ever active at once was 15 (hammer expert). -1: no cap.
