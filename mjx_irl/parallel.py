@@ -157,6 +157,11 @@ def env_mesh(num_devices: int | None = None, devices: Sequence[jax.Device] | Non
     return _one_axis_mesh(ENV_AXIS, num_devices, devices)
 
 
+def splits_envs(mesh: Mesh) -> bool:
+    """Whether ``mesh`` is an ``env_mesh`` (a single run's env batch split), not a ``member_mesh``."""
+    return mesh.axis_names == (ENV_AXIS,)
+
+
 def env_batch_sharding(mesh: Mesh) -> NamedSharding:
     """The env-batch axis (leading axis of every env-state leaf) split over an ``env_mesh``."""
     return NamedSharding(mesh, PartitionSpec(ENV_AXIS))

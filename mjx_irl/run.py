@@ -573,7 +573,7 @@ def compile_step(trainer: Trainer, *, estimate_chunk: bool, mesh=None) -> tuple[
     of a single run for a ``parallel.env_mesh`` (``parallel.jit_env_parallel_step``)."""
     donate = (0,) if jax.default_backend() == "gpu" else ()  # the CPU backend ignores donation, with a warning
     if mesh is not None:
-        split = parallel.jit_env_parallel_step if mesh.axis_names == (parallel.ENV_AXIS,) else parallel.jit_member_step
+        split = parallel.jit_env_parallel_step if parallel.splits_envs(mesh) else parallel.jit_member_step
         jitted = split(trainer.step_chunk, mesh, donate_argnums=donate)
         return trainer, jitted.lower(trainer.state_template()[0]).compile()
     jitted = jax.jit(trainer.step_chunk, donate_argnums=donate)
@@ -765,25 +765,25 @@ def prepare(args: argparse.Namespace) -> Prepared:
     demo_set = load_demo_set(options)
     fixed_reward = load_fixed_reward(options)
     chunk = saved_json["chunk_size"] if saved_json is not None else options.sweep_chunk
-    trainer = build_trainer(options, demo_set, fixed_reward, chunk)
     mesh = None
     try:
         devices = parallel.resolve_device_count(args.devices)
     except ValueError as error:
         raise UsageError(f"--devices: {error}") from None
-    if saved_json is not None:  # the checkpoint's layout, padded beyond the members if it ran on several devices
-        trainer = trainer.with_chunk_size(saved_json["chunk_size"])
-    elif devices > 1 and trainer.num_members > 1:
-        trainer = trainer.with_chunk_size(parallel.chunk_size_for_devices(
-            trainer.config.chunk_size, min(devices, trainer.num_members)))
-    if devices > 1 and trainer.num_members == 1:  # a single run: split its env batch instead
+    single_run_split = devices > 1 and len(members_of(options)) == 1  # split the env batch instead of members
+    if single_run_split:
         _rejects(options.num_envs % devices != 0,
                  f"--devices {devices}: a single run splits its {options.num_envs} envs over the devices; "
                  f"give --num-envs as a multiple of {devices}")
         mesh = parallel.env_mesh(devices)
-        trainer = build_trainer(options, demo_set, fixed_reward, trainer.config.chunk_size,
-                                env_sharding=parallel.env_batch_sharding(mesh))
-    elif devices > 1:
+    trainer = build_trainer(options, demo_set, fixed_reward, chunk,
+                            env_sharding=parallel.env_batch_sharding(mesh) if single_run_split else None)
+    if saved_json is not None:  # the checkpoint's layout, padded beyond the members if it ran on several devices
+        trainer = trainer.with_chunk_size(saved_json["chunk_size"])
+    elif devices > 1 and not single_run_split:
+        trainer = trainer.with_chunk_size(parallel.chunk_size_for_devices(
+            trainer.config.chunk_size, min(devices, trainer.num_members)))
+    if devices > 1 and not single_run_split:
         chunk = trainer.config.chunk_size
         used = parallel.devices_for_chunk(chunk, devices)
         if used > 1:
@@ -811,7 +811,7 @@ def prepare(args: argparse.Namespace) -> Prepared:
     trainer, step = compile_step(trainer, estimate_chunk=estimate, mesh=mesh)
     if states is None:
         states = trainer.initial_state()
-    if mesh is not None and mesh.axis_names == (parallel.ENV_AXIS,):
+    if single_run_split:
         states = jax.device_put(states, parallel.replicated_sharding(mesh))
     elif mesh is not None:
         states = tuple(parallel.shard_members(state, mesh) for state in states)

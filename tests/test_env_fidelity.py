@@ -30,25 +30,21 @@ ONE_STEP_WORST_BOUND = {"hammer": 1e-2, "door": 6e-2, "pen": 3e-2, "relocate": 1
 
 
 @functools.cache
+def _one_step_with(task, sim):
+    env = make(task, sim)
+    return env, jax.jit(lambda qpos, qvel, params, action: env.step(env.init_state(qpos, qvel, params), action))
+
+
+@functools.cache
 def _pair(task):
-    env = make(task)
+    env, one_step = _one_step_with(task, SimConfig())  # compiled once, shared with the contact-cap test
     ref = make_reference(task)
 
     @jax.jit
     def evaluate(qpos, qvel, params):
         return env.observe(env.make_data(qpos, qvel, params), params)
 
-    @jax.jit
-    def one_step(qpos, qvel, params, action):
-        return env.step(env.init_state(qpos, qvel, params), action)
-
     return env, ref, evaluate, one_step
-
-
-@functools.cache
-def _one_step_with(task, sim):
-    env = make(task, sim)
-    return env, jax.jit(lambda qpos, qvel, params, action: env.step(env.init_state(qpos, qvel, params), action))
 
 
 @functools.cache

@@ -88,16 +88,22 @@ CHILD = textwrap.dedent("""
 """)
 
 
-@pytest.fixture(scope="module")
-def two_device_result(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("parallel")
+def _run_on_two_devices(script: str, tmp: Path) -> tuple[dict, str]:
+    """Runs ``script`` (argv: demos, tmp, TINY...) on 2 simulated CPU devices; (its RESULT dict, its stderr)."""
     demos = point_mass_demos(tmp / "point_mass.npz")
     env = {**cache_env(), "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    completed = subprocess.run([sys.executable, "-c", CHILD, str(demos), str(tmp), *TINY], cwd=REPO_ROOT, env=env,
+    completed = subprocess.run([sys.executable, "-c", script, str(demos), str(tmp), *TINY], cwd=REPO_ROOT, env=env,
                                capture_output=True, text=True, timeout=300)
     assert completed.returncode == 0, completed.stderr[-4000:]
     line = next(line for line in completed.stdout.splitlines() if line.startswith("RESULT "))
-    return json.loads(line[len("RESULT "):]), tmp
+    return json.loads(line[len("RESULT "):]), completed.stderr
+
+
+@pytest.fixture(scope="module")
+def two_device_result(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("parallel")
+    result, _ = _run_on_two_devices(CHILD, tmp)
+    return result, tmp
 
 
 def test_sharded_sweep_computes_what_the_unsharded_sweep_does(two_device_result):
@@ -196,13 +202,8 @@ ENV_SPLIT_CHILD = textwrap.dedent("""
 @pytest.fixture(scope="module")
 def env_split_result(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("env_split")
-    demos = point_mass_demos(tmp / "point_mass.npz")
-    env = {**cache_env(), "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    completed = subprocess.run([sys.executable, "-c", ENV_SPLIT_CHILD, str(demos), str(tmp), *TINY], cwd=REPO_ROOT,
-                               env=env, capture_output=True, text=True, timeout=300)
-    assert completed.returncode == 0, completed.stderr[-4000:]
-    line = next(line for line in completed.stdout.splitlines() if line.startswith("RESULT "))
-    return json.loads(line[len("RESULT "):]), tmp, completed.stderr
+    result, stderr = _run_on_two_devices(ENV_SPLIT_CHILD, tmp)
+    return result, tmp, stderr
 
 
 def test_single_run_splits_its_env_batch_and_computes_what_one_device_does(env_split_result):
