@@ -9,6 +9,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
@@ -151,6 +152,57 @@ def test_contact_cap_changes_nothing_until_reached():
             assert diff < 1e-5
     assert max(float(np.max(np.abs(np.asarray(c.data.qpos) - np.asarray(u.data.qpos))))
                for u, c, hit in zip(results[-1], results[2], reached) if hit) > 1e-4
+
+
+@functools.cache
+def _door_pushed_open():
+    """One compiled program: 0.5 s of physics (250 substeps) with a 20 N m torque on the door hinge, no actions."""
+    from mjx_irl.envs.hand import mjx
+
+    env = make("door")
+    hinge_dof = env.mj_model.jnt_dofadr[env.mj_model.joint("door_hinge").id]
+
+    @jax.jit
+    def push(qpos, qvel, params):
+        model = env.task_model(params)
+        data = env.make_data(qpos, qvel, params)
+        data = data.replace(qfrc_applied=data.qfrc_applied.at[hinge_dof].set(20.0))
+        data = jax.lax.fori_loop(0, 250, lambda _, d: mjx.step(model, d), data)
+        return data.qpos
+
+    return env, push
+
+
+@pytest.mark.parametrize("latch", [0.0, 1.0, 1.6])
+def test_door_stays_shut_until_the_latch_is_turned(latch):
+    """A hinge torque that swings the unlatched door open barely moves it while the latch is closed.
+
+    Reference (CPU MuJoCo, 2026-12-14): the hinge ends at 0.015 rad with the latch at 0, 0.065 at 1.0, and
+    1.3-1.5 rad at 1.6. Without the latch-frame contact pair the door swung open at any latch angle, and a policy
+    trained in MJX opened it there without turning the latch (0 % success in the reference env).
+    """
+    env, push = _door_pushed_open()
+    ref = make_reference("door")
+    latch_qpos = env.mj_model.jnt_qposadr[env.mj_model.joint("latch").id]
+    hinge_qpos = env.mj_model.jnt_qposadr[env.mj_model.joint("door_hinge").id]
+    hinge_dof = env.mj_model.jnt_dofadr[env.mj_model.joint("door_hinge").id]
+    for seed in range(2):
+        ref.reset(seed=seed)
+        state = ref.get_env_state()
+        state["qpos"] = state["qpos"].copy()
+        state["qpos"][latch_qpos] = latch
+        set_state(ref, state)
+        model, data = ref.unwrapped.model, ref.unwrapped.data
+        for _ in range(250):
+            data.qfrc_applied[:] = 0.0
+            data.qfrc_applied[hinge_dof] = 20.0
+            mujoco.mj_step(model, data)
+        ref_hinge = float(data.qpos[hinge_qpos])
+        hinge = float(push(*_ours(env, state))[hinge_qpos])
+        if latch < 1.5:  # held shut by the latch
+            assert ref_hinge < 0.1 and hinge < 0.1, (seed, ref_hinge, hinge)
+        else:  # unlatched: both swing most of the way
+            assert ref_hinge > 1.0 and hinge > 1.0, (seed, ref_hinge, hinge)
 
 
 def test_unknown_task_lists_the_four():

@@ -44,6 +44,11 @@ class DoorEnv(hand.AdroitHandEnv):
             hand.pairs(hand.HAND, ("handle_bar", "handle_grip"))
             + hand.pairs(reach, ("latch_hub", "door_panel"))
             + hand.pairs(hand.FINGERTIPS + hand.PALM, ("door_edge_0", "door_edge_1", "frame_post_0", "frame_post_1"))
+            # The lock: the closed latch's grip rests against the frame post (1-3 mm away), which holds the door
+            # shut until the latch is turned (latch and frame are not parent and child, so the reference collides
+            # them). Left out on purpose, as they never touch: the door's panel and edges keep a constant gap
+            # (6-10 mm) to the table and to the posts while the door swings about the post at its hinge.
+            + hand.pairs(LATCH_GEOMS, ("frame_post_1",))
             + hand.WORLD_PAIRS
         )
 
