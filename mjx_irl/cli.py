@@ -6,7 +6,8 @@ Exit statuses of ``python -m mjx_irl.run``:
 * ``2`` (``EXIT_USAGE``): the user asked for something impossible (bad flag, bad value, a run directory
   that is in the way, a missing or malformed demo file); nothing was trained.
 * ``3`` (``EXIT_DIVERGED``): training produced a NaN/Inf; the message names the iteration and quantity.
-* ``130`` (``EXIT_INTERRUPTED``): Ctrl-C, the shell's convention (128 + SIGINT).
+* ``130`` (``EXIT_INTERRUPTED``): Ctrl-C (or SIGTERM where the program saves first), the shell's convention
+  (128 + SIGINT).
 
 Each of these prints exactly one line ``error: <message>`` on stderr and no traceback; anything else
 (a bug) still raises with its full traceback.
@@ -19,6 +20,7 @@ import contextlib
 import functools
 import itertools
 import math
+import signal
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, NoReturn, TypeVar
@@ -106,8 +108,29 @@ def error_exit(usage_errors: tuple[type[BaseException], ...] = USAGE_ERRORS) -> 
         _report(error, EXIT_DIVERGED)
     except usage_errors as error:
         _report(str(error) or type(error).__name__, EXIT_USAGE)
-    except KeyboardInterrupt:
-        _report("interrupted", EXIT_INTERRUPTED)
+    except KeyboardInterrupt as error:
+        _report(str(error) or "interrupted", EXIT_INTERRUPTED)
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the context SIGTERM raises ``KeyboardInterrupt``, as Ctrl-C does (in the main thread only).
+
+    Batch schedulers (SLURM, Kubernetes) send SIGTERM some time before they kill a job; turning it into
+    the interrupt the trainer already handles lets it save its last completed iteration first.
+    """
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:  # not the main thread: signals stay as they are
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 F = TypeVar("F", bound=Callable[..., Any])

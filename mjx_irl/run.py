@@ -215,7 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description=__doc__.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="Exit status: 0 done, 2 bad input (nothing written), 3 training diverged (NaN/Inf), 130 interrupted.",
+        epilog="Exit status: 0 done, 2 bad input (nothing written), 3 training diverged (NaN/Inf), 130 interrupted "
+               "(Ctrl-C or SIGTERM: the last completed iteration is checkpointed first; --resume continues).",
     )
     add = parser.add_argument
     add("--task", type=_task, help=f"Adroit task: {', '.join(ADROIT_TASKS)} (required unless --resume)")
@@ -634,22 +635,42 @@ def run_iterations(
     After iteration i: the metrics of all members (padding dropped, ``(B,)`` each) go to ``record(i, .)``,
     are checked (``check_member_metrics``: a NaN/Inf raises ``TrainingDiverged`` before anything of that
     iteration is saved), and ``save(i + 1, states)`` runs when ``checkpoint.checkpoint_due``.
+
+    Raises:
+      RunInterrupted: on Ctrl-C (or SIGTERM, see ``cli.sigterm_as_interrupt``), after saving the states of the
+        last completed iteration when no checkpoint holds them yet, so that ``--resume`` loses nothing.
     """
-    for iteration in range(start, total):
-        outputs = [step(state) for state in states]
-        states = tuple(state for state, _ in outputs)
-        host = jax.device_get([metrics for _, metrics in outputs])
-        metrics = {
-            name: np.concatenate([np.asarray(chunk[name]).reshape(-1) for chunk in host])[: len(members)]
-            for name in host[0] if name not in _DROPPED_METRICS
-        }
-        record(iteration, metrics)
-        check_member_metrics(metrics, iteration, members)
-        if checkpoint.checkpoint_due(iteration + 1, every=checkpoint_every, total_iterations=total):
-            save(iteration + 1, states)
-        if sleep_per_iteration:
-            time.sleep(sleep_per_iteration)
+    completed, completed_states, saved = start, states, start
+    try:
+        for iteration in range(start, total):
+            outputs = [step(state) for state in states]
+            states = tuple(state for state, _ in outputs)
+            host = jax.device_get([metrics for _, metrics in outputs])
+            metrics = {
+                name: np.concatenate([np.asarray(chunk[name]).reshape(-1) for chunk in host])[: len(members)]
+                for name in host[0] if name not in _DROPPED_METRICS
+            }
+            record(iteration, metrics)
+            check_member_metrics(metrics, iteration, members)
+            completed, completed_states = iteration + 1, states
+            if checkpoint.checkpoint_due(completed, every=checkpoint_every, total_iterations=total):
+                save(completed, states)
+                saved = completed
+            if sleep_per_iteration:
+                time.sleep(sleep_per_iteration)
+    except KeyboardInterrupt:
+        if completed > saved:
+            save(completed, completed_states)
+        raise RunInterrupted(completed, total) from None
     return states
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM during training, after ``completed`` of ``total`` iterations were checkpointed."""
+
+    def __init__(self, completed: int, total: int):
+        super().__init__(completed, total)
+        self.completed, self.total = completed, total
 
 
 # --------------------------------------------------------------------------------------------------
@@ -823,6 +844,8 @@ def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.R
 
     Raises:
       cli.TrainingDiverged: at the first NaN/Inf (exit 3); the last good checkpoint stays.
+      KeyboardInterrupt: on Ctrl-C or SIGTERM (exit 130), once the last completed iteration is checkpointed
+        and the plots are drawn; its message says how to resume.
     """
     trainer, config = prepared.trainer, prepared.trainer.config
     options = config.options
@@ -848,10 +871,19 @@ def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.R
         def save(completed: int, chunk_states: tuple[Any, ...]) -> None:
             checkpoint.save_checkpoint(run_dir.checkpoint_dir, completed, chunk_states, config=config)
 
-        run_iterations(prepared.step, prepared.states, config.members, start=prepared.start,
-                       total=options.iterations, checkpoint_every=options.checkpoint_every, record=record,
-                       save=save, sleep_per_iteration=sleep_per_iteration)
-    return run_dir
+        try:
+            run_iterations(prepared.step, prepared.states, config.members, start=prepared.start,
+                           total=options.iterations, checkpoint_every=options.checkpoint_every, record=record,
+                           save=save, sleep_per_iteration=sleep_per_iteration)
+        except RunInterrupted as interrupted:
+            stopped = interrupted
+        else:
+            return run_dir
+    # Outside the writer, so that the plots see every row written; the checkpoint is already saved.
+    write_plots(run_dir, config)
+    raise KeyboardInterrupt(
+        f"interrupted after {stopped.completed} of {stopped.total} iterations, all saved (checkpoint, metrics, "
+        f"plots) in {run_dir.path}; continue with: python -m mjx_irl.run --resume --out {run_dir.path}")
 
 
 def _train(argv: Sequence[str] | None) -> int:
@@ -859,7 +891,8 @@ def _train(argv: Sequence[str] | None) -> int:
     cli.enable_compilation_cache()
     parallel.maybe_initialize_distributed()  # a no-op unless launched as one of several processes
     prepared = prepare(args)
-    run_dir = execute(prepared, sleep_per_iteration=args.sleep_per_iteration)
+    with cli.sigterm_as_interrupt():  # a cluster's pre-emption notice saves like Ctrl-C
+        run_dir = execute(prepared, sleep_per_iteration=args.sleep_per_iteration)
     config = prepared.trainer.config
     print(report(run_dir, config, write_plots(run_dir, config)), flush=True)
     return 0

@@ -105,6 +105,36 @@ def test_sigkill_mid_run_then_resume_equals_the_uninterrupted_run(tmp_path, demo
     assert_same_state(final_state(out), final_state(uninterrupted))
 
 
+def test_sigterm_saves_the_last_completed_iteration_and_the_plots_then_resume_equals(tmp_path, demos,
+                                                                                      uninterrupted, capsys):
+    """SIGTERM (a scheduler's notice; Ctrl-C takes the same path) between checkpoints loses no iteration."""
+    out = tmp_path / "terminated"
+    command = [sys.executable, "-m", "mjx_irl.run", *map(str, ours(demos, out, "--iterations", ITERATIONS)),
+               "--checkpoint-every", str(ITERATIONS), "--sleep-per-iteration", "2"]
+    process = subprocess.Popen(command, env=cache_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 300
+        while not ((out / "metrics.jsonl").exists() and len(jsonl_rows(out)) == 3):
+            assert process.poll() is None, process.stderr.read().decode()[-2000:]
+            assert time.monotonic() < deadline, "no third iteration within 300 s"
+            time.sleep(0.05)
+        os.kill(process.pid, signal.SIGTERM)
+        stderr = process.communicate(timeout=120)[1].decode()
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, stderr[-2000:]
+    last_line = stderr.strip().splitlines()[-1]
+    assert last_line.startswith("error: interrupted after 3 of 4 iterations") and "--resume --out" in last_line
+    # Saved although 3 is not a multiple of --checkpoint-every.
+    assert sorted(p.name for p in (out / "checkpoints").iterdir() if p.name.startswith("step_")) == ["step_00000003"]
+    assert (out / "plots" / "curves.png").stat().st_size > 0
+    status, stdout, _ = call(["--resume", "--out", out], capsys)
+    assert status == 0 and f"resuming {out} from iteration 3" in stdout
+    assert jsonl_rows(out) == jsonl_rows(uninterrupted)
+    assert_same_state(final_state(out), final_state(uninterrupted))
+
+
 # --------------------------------------------------------------------------------------------------
 # sweeps
 
