@@ -522,14 +522,16 @@ def summary_table(
     group_by: str | None = "config",
     seed_key: str = "seed",
     last_n: int = 1,
+    score: str = "last",
     ddof: int = 0,
     precision: int = 3,
 ) -> list[dict[str, Any]]:
     """Table of mean +/- std over seeds per configuration (like Table II of Orbik et al.).
 
-    Each seed's score is the mean of the metric over its last ``last_n`` logged iterations; the
-    table reports the mean and std of these scores over seeds. A seed is identified by the file it
-    came from and its ``seed_key`` label.
+    Each seed's score is the mean of the metric over its last ``last_n`` logged iterations
+    (``score="last"``), or its maximum over all iterations (``score="max"``, the statistic of Orbik et
+    al.'s Table I); the table reports the mean and std of these scores over seeds. A seed is identified
+    by the file it came from and its ``seed_key`` label.
 
     Args:
       metrics_jsonl: one metrics file or several.
@@ -538,7 +540,8 @@ def summary_table(
       keys: the metrics (table columns).
       group_by: the label naming the configuration (``None``: one row for everything).
       seed_key: the label naming the seed.
-      last_n: how many final iterations to average per seed.
+      last_n: how many final iterations to average per seed (``score="last"``).
+      score: ``"last"`` or ``"max"``, see above.
       ddof: std convention, see ``aggregate_curves``.
       precision: decimals in the Markdown table.
 
@@ -551,6 +554,8 @@ def summary_table(
         raise ValueError(f"summary_table writes .md or .csv, not {out_path.name!r}")
     if last_n < 1:
         raise ValueError(f"last_n must be >= 1, got {last_n}")
+    if score not in ("last", "max"):
+        raise ValueError(f"score is 'last' or 'max', not {score!r}")
     # configuration -> seed -> key -> [(iteration, value)]
     series: dict[str, dict[tuple[int, Any], dict[str, list[tuple[int, float]]]]] = {}
     for file_index, row in _load_rows(metrics_jsonl):
@@ -564,7 +569,10 @@ def summary_table(
         entry: dict[str, Any] = {"configuration": group, "n_seeds": len(seeds)}
         for key in keys:
             per_seed = [points.get(key) for points in seeds.values()]
-            scores = np.array([np.mean([value for _, value in sorted(p)[-last_n:]]) for p in per_seed if p])
+            if score == "max":
+                scores = np.array([max(value for _, value in p) for p in per_seed if p])
+            else:
+                scores = np.array([np.mean([value for _, value in sorted(p)[-last_n:]]) for p in per_seed if p])
             entry[f"{key}_mean"] = float(scores.mean()) if scores.size else math.nan
             entry[f"{key}_std"] = float(scores.std(ddof=ddof)) if scores.size > ddof else math.nan
         table.append(entry)

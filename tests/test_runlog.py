@@ -351,6 +351,15 @@ def test_summary_table_mean_std_over_seeds(tmp_path):
     with pytest.raises(ValueError, match=".md or .csv"):
         runlog.summary_table(run_dir.metrics_jsonl, tmp_path / "t.txt", ["loss"])
 
+    # score="max": each seed's best iteration (Orbik et al.'s Table I), then mean/std over the seeds
+    best = runlog.summary_table(run_dir.metrics_jsonl, tmp_path / "m.csv", ["loss"], score="max")
+    for entry, l_values in zip(best, loss):
+        l_scores = l_values.astype(np.float64).max(axis=1)
+        np.testing.assert_allclose([entry["loss_mean"], entry["loss_std"]], [l_scores.mean(), l_scores.std()],
+                                   rtol=1e-12)
+    with pytest.raises(ValueError, match="'last' or 'max'"):
+        runlog.summary_table(run_dir.metrics_jsonl, tmp_path / "m.csv", ["loss"], score="min")
+
 
 def test_summary_table_over_separate_runs_counts_each_file_as_a_seed(tmp_path):
     paths = []

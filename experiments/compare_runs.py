@@ -1,0 +1,104 @@
+"""Compare finished (or interrupted) runs: learning curves in one PNG and a table like Orbik et al.'s Table I.
+
+    python experiments/compare_runs.py RUN_DIR [RUN_DIR ...] --out DIR [--target-success 0.9] [--overwrite]
+
+Each RUN_DIR is a directory of ``python -m mjx_irl.run`` (its ``config.json`` and ``metrics.jsonl``); runs with
+several seeds (``--seeds``) contribute one curve, the mean over their seeds with a +/- std band. Each run is
+labelled ``task/method`` from its ``config.json`` (``--label`` renames them, in order). Writes:
+
+* ``DIR/curves.png``: success rate and original-reward return against iteration, one line per run;
+* ``DIR/table.md``: per run the seeds, iterations logged, final success and original return (mean +/- std over
+  seeds of each seed's last iteration), the maximum original return (mean +/- std over seeds of each seed's best
+  iteration, the statistic of the paper's Table I), and the first iteration at which the mean success over
+  seeds reaches ``--target-success`` (the DAPG paper's 90 %).
+
+Existing outputs are kept unless ``--overwrite`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+from mjx_irl import runlog
+
+KEYS = ("success_rate", "return_original")
+
+
+def run_label(run_dir: Path) -> str:
+    options = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))["options"]
+    return f"{options['task']}/{options['method']}"
+
+
+def relabelled_metrics(run_dirs: list[Path], labels: list[str], folder: Path) -> list[Path]:
+    """Copies of each run's metrics rows with ``config`` set to the run's label (so one run = one curve)."""
+    paths = []
+    for index, (run_dir, label) in enumerate(zip(run_dirs, labels)):
+        rows = runlog.read_metrics(run_dir / "metrics.jsonl")
+        path = folder / f"{index}.jsonl"
+        path.write_text("".join(json.dumps({**row, "config": label}) + "\n" for row in rows), encoding="utf-8")
+        paths.append(path)
+    return paths
+
+
+def first_iteration_reaching(curve: runlog.CurveStats, target: float) -> int | None:
+    """The first iteration (1-based count of iterations done) whose seed-mean reaches ``target``."""
+    for iteration, mean in zip(curve.iterations, curve.mean):
+        if mean >= target:
+            return int(iteration) + 1
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
+    parser.add_argument("--out", type=Path, required=True, help="folder for curves.png and table.md")
+    parser.add_argument("--label", action="append", help="a run's name in the plot and table (repeat, in order)")
+    parser.add_argument("--target-success", type=float, default=0.9,
+                        help="success rate whose first iteration the table reports (default 0.9: DAPG paper)")
+    parser.add_argument("--title")
+    parser.add_argument("--overwrite", action="store_true", help="replace curves.png and table.md in --out")
+    args = parser.parse_args(argv)
+    for run_dir in args.run_dirs:
+        if not (run_dir / "config.json").is_file() or not (run_dir / "metrics.jsonl").is_file():
+            parser.exit(2, f"error: {run_dir} is not a run directory (no config.json or metrics.jsonl)\n")
+    labels = args.label or [run_label(run_dir) for run_dir in args.run_dirs]
+    if len(labels) != len(args.run_dirs):
+        parser.exit(2, f"error: {len(labels)} --label for {len(args.run_dirs)} runs\n")
+    if len(set(labels)) != len(labels):
+        parser.exit(2, f"error: two runs share a label ({', '.join(labels)}); name them with --label\n")
+    png, table_md = args.out / "curves.png", args.out / "table.md"
+    existing = [str(path) for path in (png, table_md) if path.exists()]
+    if existing and not args.overwrite:
+        parser.exit(2, f"error: {', '.join(existing)} exist; pass --overwrite to replace them\n")
+
+    with tempfile.TemporaryDirectory() as folder:
+        paths = relabelled_metrics(args.run_dirs, labels, Path(folder))
+        curves = runlog.plot_sweep(paths, png, KEYS, title=args.title)
+        final = runlog.summary_table(paths, Path(folder) / "final.csv", KEYS)
+        best = runlog.summary_table(paths, Path(folder) / "best.csv", ["return_original"], score="max")
+        rows = runlog.read_metrics(paths)
+    lines = [
+        f"| run | seeds | iterations | final success | final original return | max original return | "
+        f"first iteration at {args.target_success:.0%} success |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for label, last, top in zip(labels, final, best):
+        iterations = 1 + max(int(row["iteration"]) for row in rows if row["config"] == label)
+        reached = first_iteration_reaching(curves["success_rate"][label], args.target_success)
+        lines.append(
+            f"| {label} | {last['n_seeds']} | {iterations} | {last['success_rate_mean']:.3f} ± "
+            f"{last['success_rate_std']:.3f} | {last['return_original_mean']:.1f} ± {last['return_original_std']:.1f} "
+            f"| {top['return_original_mean']:.1f} ± {top['return_original_std']:.1f} | "
+            f"{reached if reached is not None else 'not reached'} |")
+    table_md.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print("\n".join(lines))
+    print(f"wrote {png} and {table_md}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

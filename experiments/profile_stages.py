@@ -1,0 +1,115 @@
+"""Where a training iteration's time goes: each stage of ``train_step`` compiled and timed on its own.
+
+    python experiments/profile_stages.py [--task hammer] [--method ours] [--trajectories 200] [--members 1]
+        [--repeats 3] [--out results.md]
+
+The stages are the top-level functions ``train_step`` composes (``mjx_irl/train.py``): ``collect_stage``
+(MJX rollout), the reward stage (``irl_reward_stage``: learned reward and discriminator fit, for the IRL
+methods), ``advantage_stage`` (value predictions and GAE), ``value_stage`` (value fit) and ``policy_stage`` (NPG
+or DAPG step). Each is jitted alone on the inputs the previous stages produced, ``vmap``-ed over ``--members``
+(seeds) like a sweep; the whole ``train_step`` is timed too, so the sum of the stages can be compared with it
+(XLA may overlap or fuse across stages in the whole step). Times are medians of ``--repeats`` runs after a
+warm-up. The stages compile one after another, so the GPU never compiles two programs at once.
+Prints one Markdown table (appended to ``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import statistics
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from mjx_irl import train
+from mjx_irl.demos import load_demos
+from mjx_irl.envs import make
+from report import finish_report, git_commit  # experiments/report.py
+
+ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demos"
+
+
+def timed(fn, *args, repeats: int) -> tuple[float, float, object]:
+    """(compile s, median run s, output) of ``jax.jit(fn)(*args)``."""
+    start = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - start
+    out = jax.block_until_ready(compiled(*args))  # warm-up
+    runs = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        runs.append(time.perf_counter() - start)
+    return compile_s, statistics.median(runs), out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", default="hammer")
+    parser.add_argument("--method", default="ours")
+    parser.add_argument("--trajectories", type=int, default=200, help="per member (default: 200, the paper's)")
+    parser.add_argument("--members", type=int, default=1, help="seeds vmapped together, as a sweep (default 1)")
+    parser.add_argument("--demos", type=Path, help="default assets/demos/<task>.npz")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out")
+    args = parser.parse_args()
+
+    env = make(args.task)
+    demo_set = load_demos(args.demos or ASSETS / f"{args.task}.npz", task=args.task)
+    demos = train.demos_for_training(demo_set, env.episode_length)
+    config = train.TrainConfig(task=args.task, method=args.method, num_trajectories=args.trajectories)
+    init_fn, train_step = train.make_train(config, env, demos)
+    jdemos = jax.tree.map(jnp.asarray, demos)
+    expert = train.expert_transitions(jdemos) if config.is_irl else None
+    members = args.members
+    states = jax.jit(jax.vmap(init_fn))(jax.random.split(jax.random.PRNGKey(0), members))
+    keys = jax.random.split(jax.random.PRNGKey(1), members)
+
+    def reward_stage(state, trajectory, key):
+        if config.is_irl:
+            return train.irl_reward_stage(config, expert, state, trajectory, key)
+        return train.engineered_reward_stage(state, trajectory, key)
+
+    stages = [
+        ("collect_stage (MJX rollout)", lambda s, k: train.collect_stage(config, env, s.policy, k), ("state", "key")),
+        ("reward stage (learned reward, discriminator fit)" if config.is_irl else "reward stage (engineered)",
+         reward_stage, ("state", "trajectory", "key")),
+        ("advantage_stage (values, GAE)", lambda s, t, r: train.advantage_stage(config, s.value, t, r),
+         ("state", "trajectory", "rewards")),
+        ("value_stage (value fit)", lambda s, t, targets, k: train.value_stage(config, s.value, t, targets, k),
+         ("state", "trajectory", "targets", "key")),
+        ("policy_stage (NPG/DAPG step)",
+         lambda s, t, a: train.policy_stage(config, s.policy, t, a, jdemos, s.iteration),
+         ("state", "trajectory", "advantages")),
+    ]
+    values = {"state": states, "key": keys}
+    rows = []
+    for name, fn, inputs in stages:
+        compile_s, run_s, out = timed(jax.vmap(fn), *(values[i] for i in inputs), repeats=args.repeats)
+        rows.append((name, run_s, compile_s))
+        print(f"{name}: {run_s:.3f} s (compile {compile_s:.0f} s)", flush=True)
+        if name.startswith("collect"):
+            values["trajectory"] = out
+        elif name.startswith("reward"):
+            values["rewards"] = out[1]
+        elif name.startswith("advantage"):
+            values["advantages"], values["targets"] = out
+    compile_s, whole_s, _ = timed(jax.vmap(train_step), states, repeats=args.repeats)
+    env_steps = members * args.trajectories * env.episode_length
+    lines = [f"### Stage times of one iteration — {jax.devices()[0].device_kind}, {datetime.date.today()}, "
+             f"commit {git_commit()}",
+             "", f"{args.task} / {args.method}, {args.trajectories} trajectories x {members} member(s), "
+             f"{env_steps:,} env steps per iteration; medians of {args.repeats} runs", "",
+             "| stage | s | share of the stage sum | compile s |", "|---|---|---|---|"]
+    total = sum(run_s for _, run_s, _ in rows)
+    lines += [f"| {name} | {run_s:.3f} | {run_s / total:.0%} | {c:.0f} |" for name, run_s, c in rows]
+    lines += [f"| sum of the stages | {total:.3f} | | |",
+              f"| whole train_step | {whole_s:.3f} | {env_steps / whole_s:,.0f} env steps/s | {compile_s:.0f} |"]
+    finish_report(lines, args.out)
+
+
+if __name__ == "__main__":
+    main()
