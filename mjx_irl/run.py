@@ -85,6 +85,7 @@ PLOT_KEYS = (
     "value_loss",
 )
 PROGRESS_KEYS = {"success": SUCCESS_KEY, "return": RETURN_KEY, "disc_loss": "discriminator_loss"}
+RL_PROGRESS_KEYS = {"success": SUCCESS_KEY, "return": RETURN_KEY, "kl": "policy_kl"}  # dapg/npg: no discriminator
 # Iteration counters the trainer reports; the metrics files have their own ``iteration`` column.
 _DROPPED_METRICS = ("iteration",)
 # The fraction of free device memory a chunk of members may plan to use (headroom for fragmentation).
@@ -859,7 +860,7 @@ def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.R
     env_steps = len(config.members) * options.num_envs * trainer.env.episode_length
     with runlog.MetricsWriter(run_dir, completed_iterations=prepared.start) as writer, runlog.Progress(
         options.iterations, initial_iteration=prepared.start, env_steps_per_iteration=env_steps,
-        display_keys=PROGRESS_KEYS,
+        display_keys=PROGRESS_KEYS if config.train.is_irl else RL_PROGRESS_KEYS,
     ) as progress:
         def record(iteration: int, metrics: dict[str, np.ndarray]) -> None:
             if config.is_sweep:
