@@ -3,8 +3,9 @@
     python experiments/compare_runs.py RUN_DIR [RUN_DIR ...] --out DIR [--target-success 0.9] [--overwrite]
 
 Each RUN_DIR is a directory of ``python -m mjx_irl.run`` (its ``config.json`` and ``metrics.jsonl``); runs with
-several seeds (``--seeds``) contribute one curve, the mean over their seeds with a +/- std band. Each run is
-labelled ``task/method`` from its ``config.json`` (``--label`` renames them, in order). Writes:
+several seeds (``--seeds``) contribute one curve, the mean over their seeds with a +/- std band (population std,
+ddof 0). Each run is labelled ``task/method`` from its ``config.json`` (``--label`` renames them, in order); a sweep
+contributes one curve per configuration, labelled ``<label>/<configuration>``. Writes:
 
 * ``DIR/curves.png``: success rate and original-reward return against iteration, one line per run;
 * ``DIR/table.md``: per run the seeds, iterations logged, final success and original return (mean +/- std over
@@ -24,24 +25,30 @@ import tempfile
 from pathlib import Path
 
 from mjx_irl import runlog
+from mjx_irl.run import load_run_config
 
 KEYS = ("success_rate", "return_original")
 
 
 def run_label(run_dir: Path) -> str:
-    options = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))["options"]
-    return f"{options['task']}/{options['method']}"
+    options, _ = load_run_config(run_dir)
+    return f"{options.task}/{options.method}"
 
 
-def relabelled_metrics(run_dirs: list[Path], labels: list[str], folder: Path) -> list[Path]:
-    """Copies of each run's metrics rows with ``config`` set to the run's label (so one run = one curve)."""
-    paths = []
+def relabelled_metrics(run_dirs: list[Path], labels: list[str], folder: Path) -> tuple[list[Path], list[str]]:
+    """Copies of each run's metrics rows with ``config`` set to the curve's name: the run's label, or
+    ``label/configuration`` for each configuration of a sweep. Returns the files and the curve names in order."""
+    paths, curves = [], []
     for index, (run_dir, label) in enumerate(zip(run_dirs, labels)):
         rows = runlog.read_metrics(run_dir / "metrics.jsonl")
+        configurations = list(dict.fromkeys(str(row.get("config", "default")) for row in rows))
+        def name(row):
+            return label if len(configurations) == 1 else f"{label}/{row.get('config', 'default')}"
         path = folder / f"{index}.jsonl"
-        path.write_text("".join(json.dumps({**row, "config": label}) + "\n" for row in rows), encoding="utf-8")
+        path.write_text("".join(json.dumps({**row, "config": name(row)}) + "\n" for row in rows), encoding="utf-8")
         paths.append(path)
-    return paths
+        curves += [label] if len(configurations) == 1 else [f"{label}/{c}" for c in configurations]
+    return paths, curves
 
 
 def first_iteration_reaching(curve: runlog.CurveStats, target: float) -> int | None:
@@ -65,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     for run_dir in args.run_dirs:
         if not (run_dir / "config.json").is_file() or not (run_dir / "metrics.jsonl").is_file():
             parser.exit(2, f"error: {run_dir} is not a run directory (no config.json or metrics.jsonl)\n")
+        if not runlog.read_metrics(run_dir / "metrics.jsonl"):
+            parser.exit(2, f"error: {run_dir} has no iteration in its metrics.jsonl yet\n")
     labels = args.label or [run_label(run_dir) for run_dir in args.run_dirs]
     if len(labels) != len(args.run_dirs):
         parser.exit(2, f"error: {len(labels)} --label for {len(args.run_dirs)} runs\n")
@@ -76,17 +85,19 @@ def main(argv: list[str] | None = None) -> int:
         parser.exit(2, f"error: {', '.join(existing)} exist; pass --overwrite to replace them\n")
 
     with tempfile.TemporaryDirectory() as folder:
-        paths = relabelled_metrics(args.run_dirs, labels, Path(folder))
+        paths, names = relabelled_metrics(args.run_dirs, labels, Path(folder))
         curves = runlog.plot_sweep(paths, png, KEYS, title=args.title)
-        final = runlog.summary_table(paths, Path(folder) / "final.csv", KEYS)
-        best = runlog.summary_table(paths, Path(folder) / "best.csv", ["return_original"], score="max")
+        final = {row["configuration"]: row for row in runlog.summary_table(paths, Path(folder) / "final.csv", KEYS)}
+        best = {row["configuration"]: row
+                for row in runlog.summary_table(paths, Path(folder) / "best.csv", ["return_original"], score="max")}
         rows = runlog.read_metrics(paths)
     lines = [
         f"| run | seeds | iterations | final success | final original return | max original return | "
         f"first iteration at {args.target_success:.0%} success |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
-    for label, last, top in zip(labels, final, best):
+    for label in names:
+        last, top = final[label], best[label]
         iterations = 1 + max(int(row["iteration"]) for row in rows if row["config"] == label)
         reached = first_iteration_reaching(curves["success_rate"][label], args.target_success)
         lines.append(

@@ -6,8 +6,8 @@ Exit statuses of ``python -m mjx_irl.run``:
 * ``2`` (``EXIT_USAGE``): the user asked for something impossible (bad flag, bad value, a run directory
   that is in the way, a missing or malformed demo file); nothing was trained.
 * ``3`` (``EXIT_DIVERGED``): training produced a NaN/Inf; the message names the iteration and quantity.
-* ``130`` (``EXIT_INTERRUPTED``): Ctrl-C (or SIGTERM where the program saves first), the shell's convention
-  (128 + SIGINT).
+* ``130`` (``EXIT_INTERRUPTED``): Ctrl-C (or SIGTERM where a ``DeferredInterrupt`` catches it), the shell's
+  convention (128 + SIGINT).
 
 Each of these prints exactly one line ``error: <message>`` on stderr and no traceback; anything else
 (a bug) still raises with its full traceback.
@@ -112,25 +112,39 @@ def error_exit(usage_errors: tuple[type[BaseException], ...] = USAGE_ERRORS) -> 
         _report(str(error) or "interrupted", EXIT_INTERRUPTED)
 
 
-@contextlib.contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """Within the context SIGTERM raises ``KeyboardInterrupt``, as Ctrl-C does (in the main thread only).
+class DeferredInterrupt:
+    """Context in which SIGINT (Ctrl-C) and SIGTERM only set ``requested``; a second one raises at once.
 
-    Batch schedulers (SLURM, Kubernetes) send SIGTERM some time before they kill a job; turning it into
-    the interrupt the trainer already handles lets it save its last completed iteration first.
+    A training loop checks ``requested`` between iterations and stops there, with every buffer intact: on a GPU
+    the compiled step consumes (donates) its input state, so an exception raised mid-iteration would leave no
+    state to save. Batch schedulers (SLURM, Kubernetes) send SIGTERM some time before they kill a job. The
+    second signal raises ``KeyboardInterrupt`` immediately, for a user who will not wait. Outside the main thread
+    signals stay as they are (and ``requested`` stays False).
     """
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
 
-    try:
-        previous = signal.signal(signal.SIGTERM, interrupt)
-    except ValueError:  # not the main thread: signals stay as they are
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print(f"\n{signal.Signals(signum).name}: stopping after this iteration (again to stop at once)",
+              file=sys.stderr, flush=True)
+
+    def __enter__(self) -> DeferredInterrupt:
+        try:
+            self._previous = {signum: signal.signal(signum, self._handle) for signum in self.SIGNALS}
+        except ValueError:  # not the main thread
+            self._previous = {}
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
 
 
 F = TypeVar("F", bound=Callable[..., Any])

@@ -638,11 +638,12 @@ def run_iterations(
     iteration is saved), and ``save(i + 1, states)`` runs when ``checkpoint.checkpoint_due``.
 
     Raises:
-      RunInterrupted: on Ctrl-C (or SIGTERM, see ``cli.sigterm_as_interrupt``), after saving the states of the
-        last completed iteration when no checkpoint holds them yet, so that ``--resume`` loses nothing.
+      RunInterrupted: after the iteration in progress when SIGINT (Ctrl-C) or SIGTERM arrived
+        (``cli.DeferredInterrupt``; a second signal raises ``KeyboardInterrupt`` at once, saving nothing), once
+        the states of the last completed iteration are saved if no checkpoint holds them yet.
     """
-    completed, completed_states, saved = start, states, start
-    try:
+    completed, saved = start, start
+    with cli.DeferredInterrupt() as interrupt:
         for iteration in range(start, total):
             outputs = [step(state) for state in states]
             states = tuple(state for state, _ in outputs)
@@ -653,24 +654,24 @@ def run_iterations(
             }
             record(iteration, metrics)
             check_member_metrics(metrics, iteration, members)
-            completed, completed_states = iteration + 1, states
+            completed = iteration + 1
             if checkpoint.checkpoint_due(completed, every=checkpoint_every, total_iterations=total):
                 save(completed, states)
                 saved = completed
             if sleep_per_iteration:
                 time.sleep(sleep_per_iteration)
-    except KeyboardInterrupt:
-        if completed > saved:
-            save(completed, completed_states)
-        raise RunInterrupted(completed, total) from None
+            if interrupt.requested:
+                if completed > saved:
+                    save(completed, states)
+                raise RunInterrupted(completed, total)
     return states
 
 
 class RunInterrupted(KeyboardInterrupt):
-    """Ctrl-C or SIGTERM during training, after ``completed`` of ``total`` iterations were checkpointed."""
+    """Ctrl-C or SIGTERM during training; a checkpoint holds the ``completed`` of ``total`` iterations."""
 
     def __init__(self, completed: int, total: int):
-        super().__init__(completed, total)
+        super().__init__(f"interrupted after {completed} of {total} iterations")
         self.completed, self.total = completed, total
 
 
@@ -717,7 +718,11 @@ def report(run_dir: runlog.RunDir, config: RunConfig, table: list[dict[str, Any]
         row = final[0]
         lines.append(f"after {row['iteration'] + 1} iterations: success rate {row.get(SUCCESS_KEY, math.nan):.3f}, "
                      f"original-reward return {row.get(RETURN_KEY, math.nan):.2f}")
-    lines.append(f"wrote {run_dir.path}: config.json, metrics.jsonl, metrics.csv, tensorboard/, checkpoints/, plots/")
+    timing = runlog.timing_summary(run_dir)
+    if timing is not None:
+        lines.append(timing)
+    lines.append(f"wrote {run_dir.path}: config.json, metrics.jsonl, metrics.csv, timing.json, tensorboard/, "
+                 "checkpoints/, plots/")
     lines.append(f"export the policy and reward with: python -m mjx_irl.export {run_dir.path}")
     return "\n".join(lines)
 
@@ -763,6 +768,7 @@ class Prepared:
       start: iterations already done (0, or the restored checkpoint's step).
       out: the run directory.
       resume, overwrite: as the flags.
+      setup_seconds: wall time of ``prepare`` (building, restoring, compiling, initialising).
     """
 
     trainer: Trainer
@@ -772,6 +778,7 @@ class Prepared:
     out: Path
     resume: bool
     overwrite: bool
+    setup_seconds: float = 0.0
 
 
 def prepare(args: argparse.Namespace) -> Prepared:
@@ -780,6 +787,7 @@ def prepare(args: argparse.Namespace) -> Prepared:
     Raises:
       UsageError, DemoError, ExportError: bad input (exit 2), with nothing written.
     """
+    started = time.perf_counter()
     saved_run = _saved_run(args)
     saved_options, saved_json = saved_run if saved_run is not None else (None, None)
     backend = jax.default_backend()
@@ -837,7 +845,9 @@ def prepare(args: argparse.Namespace) -> Prepared:
         states = jax.device_put(states, parallel.replicated_sharding(mesh))
     elif mesh is not None:
         states = tuple(parallel.shard_members(state, mesh) for state in states)
-    return Prepared(trainer, step, states, start, out, resume=saved_json is not None, overwrite=args.overwrite)
+    states = jax.block_until_ready(states)  # the BC warm start belongs to the setup time
+    return Prepared(trainer, step, states, start, out, resume=saved_json is not None, overwrite=args.overwrite,
+                    setup_seconds=time.perf_counter() - started)
 
 
 def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.RunDir:
@@ -845,8 +855,8 @@ def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.R
 
     Raises:
       cli.TrainingDiverged: at the first NaN/Inf (exit 3); the last good checkpoint stays.
-      KeyboardInterrupt: on Ctrl-C or SIGTERM (exit 130), once the last completed iteration is checkpointed
-        and the plots are drawn; its message says how to resume.
+      KeyboardInterrupt: on Ctrl-C or SIGTERM (exit 130), after the iteration in progress, once it is
+        checkpointed and the plots are drawn; its message says how to resume. A second signal stops at once.
     """
     trainer, config = prepared.trainer, prepared.trainer.config
     options = config.options
@@ -858,6 +868,8 @@ def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.R
         print(f"resuming {run_dir.path} from iteration {prepared.start}", flush=True)
     labels = [member.labels() for member in config.members]
     env_steps = len(config.members) * options.num_envs * trainer.env.episode_length
+    timing = runlog.TimingRecord(run_dir, setup_seconds=prepared.setup_seconds, first_iteration=prepared.start,
+                                 env_steps_per_iteration=env_steps)
     with runlog.MetricsWriter(run_dir, completed_iterations=prepared.start) as writer, runlog.Progress(
         options.iterations, initial_iteration=prepared.start, env_steps_per_iteration=env_steps,
         display_keys=PROGRESS_KEYS if config.train.is_irl else RL_PROGRESS_KEYS,
@@ -868,6 +880,7 @@ def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.R
             else:
                 writer.write(iteration, {name: values[0] for name, values in metrics.items()})
             progress.update(iteration + 1, metrics)
+            timing.iteration_done()
 
         def save(completed: int, chunk_states: tuple[Any, ...]) -> None:
             checkpoint.save_checkpoint(run_dir.checkpoint_dir, completed, chunk_states, config=config)
@@ -883,8 +896,8 @@ def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.R
     # Outside the writer, so that the plots see every row written; the checkpoint is already saved.
     write_plots(run_dir, config)
     raise KeyboardInterrupt(
-        f"interrupted after {stopped.completed} of {stopped.total} iterations, all saved (checkpoint, metrics, "
-        f"plots) in {run_dir.path}; continue with: python -m mjx_irl.run --resume --out {run_dir.path}")
+        f"{stopped}, all saved (checkpoint, metrics, plots) in {run_dir.path}; continue with: "
+        f"python -m mjx_irl.run --resume --out {run_dir.path}")
 
 
 def _train(argv: Sequence[str] | None) -> int:
@@ -892,8 +905,7 @@ def _train(argv: Sequence[str] | None) -> int:
     cli.enable_compilation_cache()
     parallel.maybe_initialize_distributed()  # a no-op unless launched as one of several processes
     prepared = prepare(args)
-    with cli.sigterm_as_interrupt():  # a cluster's pre-emption notice saves like Ctrl-C
-        run_dir = execute(prepared, sleep_per_iteration=args.sleep_per_iteration)
+    run_dir = execute(prepared, sleep_per_iteration=args.sleep_per_iteration)
     config = prepared.trainer.config
     print(report(run_dir, config, write_plots(run_dir, config)), flush=True)
     return 0

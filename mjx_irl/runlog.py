@@ -80,6 +80,10 @@ class RunDir:
     def plots_dir(self) -> Path:
         return self.path / "plots"
 
+    @property
+    def timing_json(self) -> Path:
+        return self.path / "timing.json"
+
 
 def _aside_path(path: Path) -> Path:
     stem = f"{path.name}.old-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -514,6 +518,12 @@ def plot_curves(
     return {key: curves.get("all", CurveStats(*(np.zeros(0),) * 4)) for key, curves in drawn.items()}
 
 
+def _max_ignoring_nan(values: Sequence[float]) -> float:
+    """The largest value; a diverged seed's NaN row does not hide its best iteration (NaN if all are NaN)."""
+    array = np.asarray(values, dtype=np.float64)
+    return math.nan if np.isnan(array).all() else float(np.nanmax(array))
+
+
 def summary_table(
     metrics_jsonl: PathLike | Sequence[PathLike],
     out_path: PathLike,
@@ -570,7 +580,7 @@ def summary_table(
         for key in keys:
             per_seed = [points.get(key) for points in seeds.values()]
             if score == "max":
-                scores = np.array([max(value for _, value in p) for p in per_seed if p])
+                scores = np.array([_max_ignoring_nan([value for _, value in p]) for p in per_seed if p])
             else:
                 scores = np.array([np.mean([value for _, value in sorted(p)[-last_n:]]) for p in per_seed if p])
             entry[f"{key}_mean"] = float(scores.mean()) if scores.size else math.nan
@@ -619,6 +629,61 @@ def _format_duration(seconds: float) -> str:
 def _format_number(value: Any) -> str:
     array = np.asarray(value, dtype=np.float64)
     return f"{float(array.mean()) if array.size else math.nan:.3g}"  # sweeps: mean over members
+
+
+class TimingRecord:
+    """Wall-clock time of a run, kept in ``timing.json`` (rewritten atomically after every iteration).
+
+    One entry per session (the first run and each ``--resume``): when it started, ``setup_seconds`` (building,
+    compiling and initialising before its first iteration), its first iteration and the seconds of each iteration
+    it did (host clock, checkpointing included). Kept apart from ``metrics.jsonl``, whose rows a resumed run
+    reproduces bit for bit. An iteration that diverged (exit 3) is counted, though no checkpoint holds it: a
+    resumed session then repeats it, and its ``first_iteration`` is below the previous session's end.
+    """
+
+    def __init__(self, run_dir: RunDir, *, setup_seconds: float, first_iteration: int, env_steps_per_iteration: int):
+        self._path = run_dir.timing_json
+        sessions = []
+        if self._path.exists():
+            try:
+                sessions = json.loads(self._path.read_text(encoding="utf-8"))["sessions"]
+            except (ValueError, KeyError, TypeError):
+                warnings.warn(f"{self._path}: unreadable, starting it anew", stacklevel=2)
+        self._session = {
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "setup_seconds": round(setup_seconds, 3),
+            "first_iteration": first_iteration,
+            "env_steps_per_iteration": env_steps_per_iteration,
+            "iteration_seconds": [],
+        }
+        self._sessions = [*sessions, self._session]
+        self._last = time.perf_counter()
+        self._save()
+
+    def iteration_done(self) -> None:
+        now = time.perf_counter()
+        self._session["iteration_seconds"].append(round(now - self._last, 4))
+        self._last = now
+        self._save()
+
+    def _save(self) -> None:
+        _atomic_write_text(self._path, json.dumps({"sessions": self._sessions}, indent=1) + "\n")
+
+
+def timing_summary(run_dir: RunDir) -> str | None:
+    """One line on the last session of ``timing.json``: setup, iterations, s/iteration, env steps/s."""
+    try:
+        session = json.loads(run_dir.timing_json.read_text(encoding="utf-8"))["sessions"][-1]
+        seconds = session["iteration_seconds"]
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return None
+    text = (f"wall time {_format_duration(session['setup_seconds'] + sum(seconds))} (setup and compilation "
+            f"{session['setup_seconds']:.0f} s")
+    if seconds:
+        per_iteration = sum(seconds) / len(seconds)
+        text += (f"; {len(seconds)} iterations at {per_iteration:.2f} s each, "
+                 f"{session['env_steps_per_iteration'] / per_iteration:,.0f} env steps/s")
+    return text + ")"
 
 
 class Progress:

@@ -74,6 +74,11 @@ def test_stop_and_resume_equals_the_uninterrupted_run_bit_for_bit(tmp_path, demo
     assert jsonl_rows(out) == jsonl_rows(uninterrupted)
     assert_same_state(final_state(out), final_state(uninterrupted))
     assert json.loads((out / "config.json").read_text())["options"]["iterations"] == ITERATIONS
+    # timing.json: one session per start, each with its own iterations' seconds
+    sessions = json.loads((out / "timing.json").read_text())["sessions"]
+    assert [(s["first_iteration"], len(s["iteration_seconds"])) for s in sessions] == [(0, 2), (2, 2)]
+    assert all(s["setup_seconds"] > 0 and min(s["iteration_seconds"]) > 0 for s in sessions)
+    assert "wall time " in stdout and "; 2 iterations at" in stdout
     # A run that is done resumes to nothing new and still reports.
     status, stdout, _ = call(["--resume", "--out", out], capsys)
     assert status == 0 and f"after {ITERATIONS} iterations: success rate" in stdout

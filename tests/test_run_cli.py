@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -298,6 +299,39 @@ def test_divergence_stops_with_exit_3_and_keeps_the_last_good_checkpoint(tmp_pat
     assert_one_error_line(err.splitlines(keepends=True)[-1], "training diverged at iteration 2: value_loss is nan")
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_00000001", "step_00000002"]
     assert [row["iteration"] for row in runlog.read_metrics(out / "metrics.jsonl")] == [0, 1, 2]
+
+
+def test_a_signal_mid_iteration_stops_after_it_with_its_states_a_second_stops_at_once():
+    """A signal lands while the device computes (where a GPU run spends its time): the loop finishes that
+    iteration and saves *its* states; the inputs, which a GPU step donates, are never touched again."""
+    members = [run.Member(seed=0)]
+    saved, consumed = [], []
+
+    def step(state):  # like a compiled step with donated input: the old state is unusable afterwards
+        assert state not in consumed, "a donated state was used again"
+        consumed.append(state)
+        if state == 1:
+            os.kill(os.getpid(), signal.SIGTERM)  # arrives mid-iteration
+        return state + 1, {"iteration": jnp.asarray(state), "loss": jnp.asarray([0.5])}
+
+    with pytest.raises(run.RunInterrupted) as stopped:
+        run.run_iterations(step, (0,), members, start=0, total=10, checkpoint_every=5,
+                           record=lambda i, m: None, save=lambda done, states: saved.append((done, states)))
+    assert (stopped.value.completed, stopped.value.total) == (2, 10)
+    assert saved == [(2, (2,))]
+    assert str(stopped.value) == "interrupted after 2 of 10 iterations"
+
+    def step_signalled_twice(state):
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGINT)
+        return state + 1, {"loss": jnp.asarray([0.5])}
+
+    saved.clear()
+    with pytest.raises(KeyboardInterrupt) as at_once:
+        run.run_iterations(step_signalled_twice, (0,), members, start=0, total=10, checkpoint_every=5,
+                           record=lambda i, m: None, save=lambda done, states: saved.append(done))
+    assert type(at_once.value) is KeyboardInterrupt and saved == []
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored
 
 
 # --------------------------------------------------------------------------------------------------

@@ -357,6 +357,12 @@ def test_summary_table_mean_std_over_seeds(tmp_path):
         l_scores = l_values.astype(np.float64).max(axis=1)
         np.testing.assert_allclose([entry["loss_mean"], entry["loss_std"]], [l_scores.mean(), l_scores.std()],
                                    rtol=1e-12)
+    nan_run = runlog.prepare_run_dir(tmp_path / "diverged")
+    with runlog.MetricsWriter(nan_run, tensorboard=False) as writer:
+        for t, value in enumerate([1.0, 3.0, float("nan")]):
+            writer.write(t, {"loss": value})
+    (entry,) = runlog.summary_table(nan_run.metrics_jsonl, tmp_path / "n.csv", ["loss"], score="max")
+    assert entry["loss_mean"] == 3.0
     with pytest.raises(ValueError, match="'last' or 'max'"):
         runlog.summary_table(run_dir.metrics_jsonl, tmp_path / "m.csv", ["loss"], score="min")
 
@@ -372,6 +378,23 @@ def test_summary_table_over_separate_runs_counts_each_file_as_a_seed(tmp_path):
     (entry,) = runlog.summary_table(paths, tmp_path / "t.csv", ["success_rate"], group_by=None)
     assert entry["n_seeds"] == 2
     np.testing.assert_allclose([entry["success_rate_mean"], entry["success_rate_std"]], [0.4, 0.2], rtol=1e-12)
+
+
+def test_timing_record_keeps_sessions_and_the_summary_reads_the_last(tmp_path):
+    run_dir = runlog.prepare_run_dir(tmp_path / "run")
+    assert runlog.timing_summary(run_dir) is None
+    first = runlog.TimingRecord(run_dir, setup_seconds=12.0, first_iteration=0, env_steps_per_iteration=1000)
+    first.iteration_done()
+    first.iteration_done()
+    runlog.TimingRecord(run_dir, setup_seconds=3.0, first_iteration=2, env_steps_per_iteration=1000)
+    sessions = json.loads(run_dir.timing_json.read_text())["sessions"]
+    assert [(s["setup_seconds"], s["first_iteration"], len(s["iteration_seconds"])) for s in sessions] == [
+        (12.0, 0, 2), (3.0, 2, 0)]
+    assert runlog.timing_summary(run_dir) == "wall time 0:00:03 (setup and compilation 3 s)"
+    sessions[-1]["iteration_seconds"] = [1.0, 3.0]
+    run_dir.timing_json.write_text(json.dumps({"sessions": sessions}))
+    assert runlog.timing_summary(run_dir) == (
+        "wall time 0:00:07 (setup and compilation 3 s; 2 iterations at 2.00 s each, 500 env steps/s)")
 
 
 # --------------------------------------------------------------------------------------------------
