@@ -10,11 +10,7 @@ import jax
 import numpy as np
 
 from mjx_irl import train
-from mjx_irl.envs.point_mass import PointMass
-from mjx_irl.irl.config import IRLConfig
-from mjx_irl.irl.discriminator import init_discriminator_params, make_discriminator
-from mjx_irl.irl.normalization import init_reward_normalizer
-from mjx_irl.rl.policy import PolicyConfig, init_policy
+from test_run_cli import untrained_point_mass_policy_and_reward
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 import reward_landscape  # noqa: E402
@@ -40,11 +36,7 @@ def test_binned_mean_equals_a_loop_over_bins():
 
 
 def test_samples_pair_each_state_with_its_own_reward_and_distance(tmp_path):
-    env = PointMass()
-    spec = make_discriminator(IRLConfig(), env.observation_size, env.task_feature_indices)
-    reward = train.FixedReward(spec, init_discriminator_params(spec, jax.random.PRNGKey(1), env.action_size),
-                               init_reward_normalizer())
-    policy = init_policy(PolicyConfig(), jax.random.PRNGKey(0), env.observation_size, env.action_size)
+    env, policy, reward = untrained_point_mass_policy_and_reward()
     samples = reward_landscape.landscape_samples(env, policy, reward, episodes=3, distance_dims=(0, 2))["policy"]
     assert samples["distance"].shape == samples["learned"].shape == samples["engineered"].shape == (
         3 * env.episode_length,)

@@ -124,10 +124,8 @@ def _bad_demo_files(tmp: Path, good: Path) -> dict[str, Path]:
     }
 
 
-@pytest.fixture(scope="module")
-def fake_point_mass_export(tmp_path_factory):
-    """An export (untrained policy and reward) for the point mass, to hand to a run on another task."""
-    from mjx_irl import export
+def untrained_point_mass_policy_and_reward():
+    """(env, policy, reward): the point mass with an untrained policy and an untrained learned reward."""
     from mjx_irl.irl.config import IRLConfig
     from mjx_irl.irl.discriminator import init_discriminator_params, make_discriminator
     from mjx_irl.irl.normalization import init_reward_normalizer
@@ -138,6 +136,15 @@ def fake_point_mass_export(tmp_path_factory):
     reward = train.FixedReward(spec, init_discriminator_params(spec, jax.random.PRNGKey(1), env.action_size),
                                init_reward_normalizer())
     policy = init_policy(PolicyConfig(), jax.random.PRNGKey(0), env.observation_size, env.action_size)
+    return env, policy, reward
+
+
+@pytest.fixture(scope="module")
+def fake_point_mass_export(tmp_path_factory):
+    """An export (untrained policy and reward) for the point mass, to hand to a run on another task."""
+    from mjx_irl import export
+
+    env, policy, reward = untrained_point_mass_policy_and_reward()
     return export.write_export(tmp_path_factory.mktemp("export") / "pm", policy, reward, task="point_mass",
                                method="ours", episode_length=env.episode_length)
 
