@@ -35,19 +35,18 @@ def run_label(run_dir: Path) -> str:
     return f"{options.task}/{options.method}"
 
 
-def relabelled_metrics(run_dirs: list[Path], labels: list[str], folder: Path) -> tuple[list[Path], list[str]]:
+def relabelled_metrics(run_rows: list[list[dict]], labels: list[str], folder: Path) -> tuple[list[Path], list[str]]:
     """Copies of each run's metrics rows with ``config`` set to the curve's name: the run's label, or
     ``label/configuration`` for each configuration of a sweep. Returns the files and the curve names in order."""
     paths, curves = [], []
-    for index, (run_dir, label) in enumerate(zip(run_dirs, labels)):
-        rows = runlog.read_metrics(run_dir / "metrics.jsonl")
+    for index, (rows, label) in enumerate(zip(run_rows, labels)):
         configurations = list(dict.fromkeys(str(row.get("config", "default")) for row in rows))
-        def name(row):
-            return label if len(configurations) == 1 else f"{label}/{row.get('config', 'default')}"
+        names = {c: label if len(configurations) == 1 else f"{label}/{c}" for c in configurations}
         path = folder / f"{index}.jsonl"
-        path.write_text("".join(json.dumps({**row, "config": name(row)}) + "\n" for row in rows), encoding="utf-8")
+        path.write_text("".join(json.dumps({**row, "config": names[str(row.get("config", "default"))]}) + "\n"
+                                for row in rows), encoding="utf-8")
         paths.append(path)
-        curves += [label] if len(configurations) == 1 else [f"{label}/{c}" for c in configurations]
+        curves += names.values()
     return paths, curves
 
 
@@ -69,10 +68,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--title")
     parser.add_argument("--overwrite", action="store_true", help="replace curves.png and table.md in --out")
     args = parser.parse_args(argv)
+    run_rows = []
     for run_dir in args.run_dirs:
         if not (run_dir / "config.json").is_file() or not (run_dir / "metrics.jsonl").is_file():
             parser.exit(2, f"error: {run_dir} is not a run directory (no config.json or metrics.jsonl)\n")
-        if not runlog.read_metrics(run_dir / "metrics.jsonl"):
+        run_rows.append(runlog.read_metrics(run_dir / "metrics.jsonl"))
+        if not run_rows[-1]:
             parser.exit(2, f"error: {run_dir} has no iteration in its metrics.jsonl yet\n")
     labels = args.label or [run_label(run_dir) for run_dir in args.run_dirs]
     if len(labels) != len(args.run_dirs):
@@ -85,21 +86,20 @@ def main(argv: list[str] | None = None) -> int:
         parser.exit(2, f"error: {', '.join(existing)} exist; pass --overwrite to replace them\n")
 
     with tempfile.TemporaryDirectory() as folder:
-        paths, names = relabelled_metrics(args.run_dirs, labels, Path(folder))
+        paths, names = relabelled_metrics(run_rows, labels, Path(folder))
         curves = runlog.plot_sweep(paths, png, KEYS, title=args.title)
         final = {row["configuration"]: row for row in runlog.summary_table(paths, Path(folder) / "final.csv", KEYS)}
         best = {row["configuration"]: row
                 for row in runlog.summary_table(paths, Path(folder) / "best.csv", ["return_original"], score="max")}
-        rows = runlog.read_metrics(paths)
     lines = [
         f"| run | seeds | iterations | final success | final original return | max original return | "
         f"first iteration at {args.target_success:.0%} success |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for label in names:
-        last, top = final[label], best[label]
-        iterations = 1 + max(int(row["iteration"]) for row in rows if row["config"] == label)
-        reached = first_iteration_reaching(curves["success_rate"][label], args.target_success)
+        last, top, success = final[label], best[label], curves["success_rate"][label]
+        iterations = int(success.iterations[-1]) + 1
+        reached = first_iteration_reaching(success, args.target_success)
         lines.append(
             f"| {label} | {last['n_seeds']} | {iterations} | {last['success_rate_mean']:.3f} ± "
             f"{last['success_rate_std']:.3f} | {last['return_original_mean']:.1f} ± {last['return_original_std']:.1f} "

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_irl import train
+from mjx_irl import runlog, train
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import TASKS, make
 from mjx_irl.export import ExportError, load_export
@@ -78,11 +78,9 @@ def landscape_samples(env, policy, fixed_reward, episodes: int, distance_dims: t
 
 def plot(samples, bins: int, out_png: Path, title: str) -> list[list]:
     """Draws the PNG and returns the CSV rows (series, quantity, bin centre, mean, std, count)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(10, 3.8))
-    FigureCanvasAgg(figure)
+    figure = Figure(figsize=(10, 3.8), layout="constrained")
     rows = []
     for column, (quantity, label) in enumerate((("learned", "learned reward (normalised, as the policy sees it)"),
                                                 ("engineered", "engineered v0 reward"))):
@@ -100,9 +98,7 @@ def plot(samples, bins: int, out_png: Path, title: str) -> list[list]:
         axes.grid(alpha=0.3)
         axes.legend(fontsize=8)
     figure.suptitle(title)
-    figure.tight_layout()
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(out_png, dpi=100)
+    runlog.save_figure_atomically(figure, out_png)
     return rows
 
 

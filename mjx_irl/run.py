@@ -801,6 +801,7 @@ def prepare(args: argparse.Namespace) -> Prepared:
     except ValueError as error:
         raise UsageError(f"--devices: {error}") from None
     single_run_split = devices > 1 and len(members_of(options)) == 1  # split the env batch instead of members
+    split_members = devices > 1 and not single_run_split
     if single_run_split:
         _rejects(options.num_envs % devices != 0,
                  f"--devices {devices}: a single run splits its {options.num_envs} envs over the devices; "
@@ -810,10 +811,10 @@ def prepare(args: argparse.Namespace) -> Prepared:
                             env_sharding=parallel.env_batch_sharding(mesh) if single_run_split else None)
     if saved_json is not None:  # the checkpoint's layout, padded beyond the members if it ran on several devices
         trainer = trainer.with_chunk_size(saved_json["chunk_size"])
-    elif devices > 1 and not single_run_split:
+    elif split_members:
         trainer = trainer.with_chunk_size(parallel.chunk_size_for_devices(
             trainer.config.chunk_size, min(devices, trainer.num_members)))
-    if devices > 1 and not single_run_split:
+    if split_members:
         chunk = trainer.config.chunk_size
         used = parallel.devices_for_chunk(chunk, devices)
         if used > 1:

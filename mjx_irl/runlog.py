@@ -438,7 +438,8 @@ def aggregate_curves(
     return curves
 
 
-def _save_figure_atomically(figure, out_png: Path) -> None:
+def save_figure_atomically(figure, out_png: Path) -> None:
+    """Writes a matplotlib ``Figure`` (no pyplot state) as a PNG at 100 dpi, replacing ``out_png`` atomically."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(figure)
@@ -502,7 +503,7 @@ def plot_sweep(
         axis.set_visible(False)
     if title:
         figure.suptitle(title)
-    _save_figure_atomically(figure, Path(out_png))
+    save_figure_atomically(figure, Path(out_png))
     return drawn
 
 
