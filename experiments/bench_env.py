@@ -1,12 +1,13 @@
 """Env throughput: env steps/s of ``jit(vmap(step))`` per task and batch size, next to the reference CPU env.
 
     python experiments/bench_env.py [--tasks hammer,door,pen,relocate] [--batches 1024,4096,16384]
-        [--steps 50] [--variants] [--reference] [--out results.md]
+        [--steps 50] [--variants [--variant-tasks hammer] [--variant-batches 1600,8192] [--variant-names A,B]]
+        [--reference] [--out results.md]
 
 Each measurement jit-compiles a ``lax.scan`` of ``--steps`` env steps of ``vmap(step)`` under uniform random actions
 in [-1, 1] (drawn inside the compiled function), runs it once to warm up, then times ``--repeats`` runs and reports
 the median (env steps/s = batch * steps / seconds; one env step = 5 physics substeps). ``--variants`` also times
-``--variant-tasks`` at one batch size under alternative settings (each setting's gain goes into RESULTS.md).
+``--variant-tasks`` at ``--variant-batches`` under alternative settings (each setting's gain goes into RESULTS.md).
 All programs are compiled first, a few at a time (``--compile-workers``), then timed one at a time.
 ``--reference`` times the Gymnasium-Robotics env on one CPU core.
 """
@@ -33,8 +34,8 @@ VARIANTS = {
     "no contact cap": {"max_contact_points": -1},
     "contact cap 24": {"max_contact_points": 24},
     "contact cap 16": {"max_contact_points": 16},
-    "ls_iterations=8": {"ls_iterations": 8},
-    "ls_iterations=6": {"ls_iterations": 6},  # matched 12 bit for bit in short CPU rollouts (RESULTS.md)
+    "ls_iterations=12": {"ls_iterations": 12},  # the default until 2026-12-15 (6 now: RESULTS.md)
+    "ls_iterations=4": {"ls_iterations": 4},  # matched 12 within 6e-8 in short CPU rollouts (RESULTS.md)
     "no hand self-collisions": {"hand_self_collisions": False},
 }
 
@@ -119,7 +120,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--variants", action="store_true", help="also time the settings of VARIANTS")
     parser.add_argument("--variant-tasks", default="hammer,relocate", help="tasks timed under --variants")
-    parser.add_argument("--variant-batch", type=int, default=8192)
+    parser.add_argument("--variant-batches", default="8192", help="batch sizes timed under --variants")
+    parser.add_argument("--variant-names", help="comma-separated subset of VARIANTS (default: all)")
     # H100, 2026-12-14 (RESULTS.md): 2 env programs compiled together in 69 s, but 22 on 16 threads did not finish
     # in 430 s, nor 5 training steps on 8 threads in 510 s (XLA autotunes on the one GPU). Keep this small.
     parser.add_argument("--compile-workers", type=int, default=2, help="programs compiled at once (default: 2)")
@@ -137,8 +139,13 @@ def main() -> None:
     jobs = [Job(task, batch, "default", SimConfig())
             for task in args.tasks.split(",") for batch in (int(b) for b in args.batches.split(",") if b)]
     if args.variants:
-        jobs += [Job(task, args.variant_batch, name, dataclasses.replace(SimConfig(), **overrides))
-                 for task in args.variant_tasks.split(",") for name, overrides in VARIANTS.items()]
+        names = args.variant_names.split(",") if args.variant_names else list(VARIANTS)
+        unknown = sorted(set(names) - set(VARIANTS))
+        if unknown:
+            parser.error(f"unknown --variant-names {unknown}; known: {', '.join(VARIANTS)}")
+        jobs += [Job(task, batch, name, dataclasses.replace(SimConfig(), **VARIANTS[name]))
+                 for task in args.variant_tasks.split(",") for batch in (int(b) for b in args.variant_batches.split(","))
+                 for name in names]
     # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers).
     start = time.perf_counter()
     with concurrent.futures.ThreadPoolExecutor(args.compile_workers) as pool:

@@ -82,9 +82,10 @@ class SimConfig:
     """Solver settings. Defaults come from ../shared/notes/mjx-adroit-findings.md and experiments/RESULTS.md."""
 
     solver_iterations: int = 4  # findings: 4 Newton iterations suffice for all DAPG experts (shipped: 20)
-    # findings (CPU MuJoCo): 8 breaks the hammer expert (5 %), 12 and 16 keep it at 100 % (shipped: 50). In MJX,
-    # 6 and 8 gave the same results as 12 (RESULTS.md); 12 stays until the GPU gain of fewer is measured.
-    ls_iterations: int = 12
+    # RESULTS.md "Fewer line-search iterations": in MJX, 6 gives the results of 12 (parity tests, the released
+    # experts; CPU MuJoCo's line search differs: there 8 broke the hammer expert). MJX runs every one of them
+    # under vmap (a fixed-length scan), so fewer is less work. (Shipped: 50; findings note: 12.)
+    ls_iterations: int = 6
     hand_self_collisions: bool = True  # the 19 finger-finger pairs the shipped model lists explicitly
     # ours (RESULTS.md, "contact cap"): at most this many contacts of each condim reach the solver, the deepest
     # first (MJX's ``max_contact_points``); the most ever active at once was 15 (hammer expert). -1: no cap.
