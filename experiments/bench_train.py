@@ -58,7 +58,7 @@ def compile_job(job: Job) -> Job:
             noise_sample_ratio=jnp.full((job.members,), 0.2, jnp.float32),
         )
         job.state = jax.jit(jax.vmap(init_fn))(jax.random.split(key, job.members), hparams)
-        step = jax.vmap(train_step)
+        step = train.vmap_members(train_step)
     else:
         job.state = jax.jit(init_fn)(key)
         step = train_step

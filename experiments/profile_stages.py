@@ -97,7 +97,7 @@ def main() -> None:
             values["rewards"] = out[1]
         elif name.startswith("advantage"):
             values["advantages"], values["targets"] = out
-    compile_s, whole_s, _ = timed(jax.vmap(train_step), states, repeats=args.repeats)
+    compile_s, whole_s, _ = timed(train.vmap_members(train_step), states, repeats=args.repeats)
     env_steps = members * args.trajectories * env.episode_length
     lines = [f"### Stage times of one iteration — {jax.devices()[0].device_kind}, {datetime.date.today()}, "
              f"commit {git_commit()}",

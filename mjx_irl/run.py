@@ -14,7 +14,7 @@ paper). ``python -m mjx_irl.export RUN_DIR`` turns a run into a self-contained p
 
 Members. Every run trains a list of members (one per sweep configuration and seed; a plain run is one
 member) under ``jax.vmap`` in one compiled program: ``vmap(init_fn)`` over PRNG keys and
-``IRLHyperparams`` (beta, omega), then ``vmap(train_step)``. Members are cut into chunks of equal size
+``IRLHyperparams`` (beta, omega), then ``train.vmap_members(train_step)``. Members are cut into chunks of equal size
 (the last one padded with copies of the last member, whose results are dropped), so every chunk runs
 the same compiled program; on a GPU the chunk size is the largest that the compiled step's memory
 analysis says fits into the free device memory (or ``--sweep-chunk``).
@@ -458,13 +458,13 @@ class Trainer:
     member_keys: jax.Array
     member_hyperparams: IRLHyperparams
 
-    def _batched(self, fn: Callable) -> Callable:
-        """``fn`` over a leading member axis: ``vmap``, or for chunks of one the unbatched ``fn`` between a
+    def _batched(self, fn: Callable, vmap: Callable[[Callable], Callable] = jax.vmap) -> Callable:
+        """``fn`` over a leading member axis: ``vmap(fn)``, or for chunks of one the unbatched ``fn`` between a
         squeeze and an expand (XLA compiles a batch of one differently from the unbatched program, and the
         NPG direction of a small batch is sensitive to rounding: a plain run then computes exactly what an
         unbatched ``train.train`` would)."""
         if self.config.chunk_size > 1:
-            return jax.vmap(fn)
+            return vmap(fn)
 
         def one(*args):
             outputs = fn(*jax.tree.map(lambda x: x[0], args))
@@ -478,7 +478,7 @@ class Trainer:
 
     def step_chunk(self, states: Any) -> tuple[Any, dict[str, jax.Array]]:
         """Stacked TrainState -> (stacked TrainState, metrics {name: (C,)}); pure, not yet jitted."""
-        return self._batched(self.train_step)(states)
+        return self._batched(self.train_step, train.vmap_members)(states)
 
     @property
     def num_members(self) -> int:

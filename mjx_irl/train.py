@@ -32,13 +32,15 @@ Which iterations fit: ``n(j) = irl.fit.policy_updates_per_fit(j)`` policy update
 fit, j = fits done so far (the authors' main-loop index, over which they ramp: 4 per fit is reached
 after 150 fits, about 300 policy iterations). A counter in the state
 (``IRLTrainState.updates_since_fit``) makes the last of every n(j) iterations a fit iteration; a
-``lax.cond`` keeps shapes fixed (under ``vmap`` it runs the fit on every iteration and selects).
+``lax.cond`` keeps shapes fixed. Under a plain ``vmap`` that cond would run the fit on every iteration and
+select; ``vmap_members`` names the member axis, so the fit runs only on iterations where some member is due
+(``cond_per_member``; members of one run share their schedule).
 Deviation, for fixed shapes and a small state: a fit sees only its own iteration's rollout, where the
 authors pool the paths of all n(j) policy updates since the previous fit (a fit subsamples
 ``minibatches_per_fit`` x 256 of them either way).
 
 Hyperparameters a sweep may trace (beta, omega: ``IRLHyperparams``) are stored in ``TrainState``:
-``jax.vmap(init_fn)(keys, hyperparams_batch)`` then ``jax.vmap(train_step)(states)``.
+``jax.vmap(init_fn)(keys, hyperparams_batch)`` then ``vmap_members(train_step)(states)``.
 
 Sources: [Orbik] Orbik, Agostini, Lee, "Inverse reinforcement learning for dexterous hand manipulation"
 (ICDL 2021) and their code github.com/Jendker/inverse_rl_dexterous_hand (+ their mjrl fork);
@@ -79,6 +81,8 @@ from mjx_irl.rl.value import ValueConfig, ValueState, fit_value, init_value, pre
 
 FORWARD_METHODS = ("dapg", "npg")
 METHODS = (*IRL_METHODS, *FORWARD_METHODS)
+# The vmap axis over the members (seeds, sweep points) of one run: ``vmap_members``.
+MEMBER_AXIS = "members"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -295,6 +299,33 @@ def fixed_reward_stage(
     return state, rewards, metrics
 
 
+def cond_per_member(
+    member_axis: str | None, pred: jax.Array, true_fn: Callable, false_fn: Callable, operand: Any
+) -> Any:
+    """``lax.cond(pred, true_fn, false_fn, operand)`` for each member of a ``vmap`` over ``member_axis``.
+
+    Under a plain vmap a cond with a batched ``pred`` runs both branches on every call and selects. Here
+    ``any = max over members of pred`` is unbatched, so the cond stays a branch: when no member's ``pred``
+    holds only ``false_fn`` runs; otherwise both run and each member keeps its own branch's result
+    (``where(pred, true, false)``), the same values as the plain vmap. ``member_axis`` None: a plain cond.
+    """
+    if member_axis is None:
+        return jax.lax.cond(pred, true_fn, false_fn, operand)
+    any_member = jax.lax.pmax(pred.astype(jnp.int32), member_axis) > 0
+
+    def some(op):
+        return jax.tree.map(lambda t, f: jnp.where(pred, t, f), true_fn(op), false_fn(op))
+
+    return jax.lax.cond(any_member, some, false_fn, operand)
+
+
+def vmap_members(train_step: Callable[..., tuple[TrainState, dict[str, jax.Array]]]) -> Callable:
+    """``train_step`` of ``make_train`` over a leading member axis (stacked states of one run's seeds or
+    sweep points, which share their iteration count): ``jax.vmap`` with the member axis named, so that the
+    discriminator fit runs only on iterations where it is due (``cond_per_member``)."""
+    return jax.vmap(functools.partial(train_step, member_axis=MEMBER_AXIS), axis_name=MEMBER_AXIS)
+
+
 def discriminator_stage(
     config: TrainConfig,
     irl: IRLTrainState,
@@ -304,11 +335,13 @@ def discriminator_stage(
     expert: Transitions,
     iteration: jax.Array,
     key: jax.Array,
+    member_axis: str | None = None,
 ) -> IRLTrainState:
     """One discriminator fit (``update_irl``) on this rollout if one is due, else nothing.
 
     Due when  updates_since_fit + 1 >= policy_updates_per_fit(fits_done)  and iteration < freeze_reward_at.
-    log pi(a|s) is that of ``policy``, the policy that sampled the rollout.
+    log pi(a|s) is that of ``policy``, the policy that sampled the rollout. ``member_axis``: see
+    ``cond_per_member``.
     """
     due = irl.updates_since_fit + 1 >= policy_updates_per_fit(config.irl, irl.fits_done)
     if config.freeze_reward_at is not None:
@@ -322,7 +355,7 @@ def discriminator_stage(
         )
         return reward, {name: jnp.asarray(metrics[field], jnp.float32) for name, field in FIT_METRIC_NAMES.items()}
 
-    reward, last_fit = jax.lax.cond(due, fit, lambda _: (irl.reward, irl.last_fit), None)
+    reward, last_fit = cond_per_member(member_axis, due, fit, lambda _: (irl.reward, irl.last_fit), None)
     return irl.replace(
         reward=reward,
         fits_done=irl.fits_done + due.astype(jnp.int32),
@@ -332,13 +365,15 @@ def discriminator_stage(
 
 
 def irl_reward_stage(
-    config: TrainConfig, expert: Transitions, state: TrainState, trajectory: Trajectory, key: jax.Array
+    config: TrainConfig, expert: Transitions, state: TrainState, trajectory: Trajectory, key: jax.Array,
+    member_axis: str | None = None,
 ) -> tuple[TrainState, jax.Array, dict[str, jax.Array]]:
     """The learned reward of the previous fit for this rollout, then this iteration's fit (module docstring)."""
     irl = state.irl
     rewards = fixed_reward_value(fixed_reward_from_irl_state(config, irl), trajectory.obs, trajectory.actions)
     fits_before = irl.fits_done
-    irl = discriminator_stage(config, irl, state.hyperparams, state.policy, trajectory, expert, state.iteration, key)
+    irl = discriminator_stage(config, irl, state.hyperparams, state.policy, trajectory, expert, state.iteration, key,
+                              member_axis)
     normalizer = irl.reward.reward_normalizer
     metrics = {
         **irl.last_fit,
@@ -389,9 +424,11 @@ def policy_stage(
     advantages: jax.Array,
     demos: Mapping[str, jax.Array] | None,
     iteration: jax.Array,
+    member_axis: str | None = None,
 ) -> tuple[PolicyParams, dict[str, jax.Array]]:
     """One NPG step, demo-augmented (DAPG, demo weight lambda0 lambda1^(k - dapg_start)) from iteration
-    ``dapg_start(config)`` on, then the log-std floor. ``demo_weight`` is 0 on plain NPG steps."""
+    ``dapg_start(config)`` on, then the log-std floor. ``demo_weight`` is 0 on plain NPG steps.
+    ``member_axis``: see ``cond_per_member``."""
     obs, actions, advantages = map(_flatten_time_batch, (trajectory.obs, trajectory.actions, advantages))
     start = dapg_start(config)
 
@@ -411,7 +448,7 @@ def policy_stage(
     elif start == 0:
         policy, metrics = dapg(None)
     else:
-        policy, metrics = jax.lax.cond(iteration >= start, dapg, npg, None)
+        policy, metrics = cond_per_member(member_axis, iteration >= start, dapg, npg, None)
     policy = clip_log_std(policy, config.policy.min_log_std)
     return policy, {**metrics, "policy_log_std_mean": jnp.mean(policy.trainable["log_std"])}
 
@@ -487,7 +524,8 @@ def make_train(
     """Build ``init_fn(key, hyperparams=None) -> TrainState`` and ``train_step(state) -> (state, metrics)``.
 
     Both are pure and jit-/vmap-able: vmap ``init_fn`` over keys (and ``IRLHyperparams`` with batched
-    leaves) and ``train_step`` over the states for independent seeds / a hyperparameter sweep.
+    leaves) and ``train_step`` over the states for independent seeds / a hyperparameter sweep, best with
+    ``vmap_members(train_step)`` (``train_step``'s ``member_axis`` names the vmap axis: ``cond_per_member``).
     ``train_step`` is one policy iteration (module docstring); its metrics are a flat dict of () arrays
     with the same keys for every method (zeros for what a method lacks, e.g. discriminator metrics of
     NPG/DAPG), among them ``success_rate``, ``return_original``, ``return_learned``, the last fit's
@@ -552,13 +590,15 @@ def make_train(
         return TrainState(policy=policy, value=value, iteration=jnp.zeros((), jnp.int32), key=state_key,
                           irl=irl, hyperparams=hyperparams)
 
-    def train_step(state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+    def train_step(state: TrainState, member_axis: str | None = None) -> tuple[TrainState, dict[str, jax.Array]]:
         next_key, collect_key, reward_key, value_key = jax.random.split(state.key, 4)
         trajectory = collect_stage(config, env, state.policy, collect_key, env_sharding)
-        state, rewards, reward_metrics = reward_stage(state, trajectory, reward_key)
+        member_kwargs = {"member_axis": member_axis} if config.is_irl else {}  # the learned reward's fit schedule
+        state, rewards, reward_metrics = reward_stage(state, trajectory, reward_key, **member_kwargs)
         advantages, targets = advantage_stage(config, state.value, trajectory, rewards)
         value, value_metrics = value_stage(config, state.value, trajectory, targets, value_key)
-        policy, policy_metrics = policy_stage(config, state.policy, trajectory, advantages, demos, state.iteration)
+        policy, policy_metrics = policy_stage(config, state.policy, trajectory, advantages, demos, state.iteration,
+                                              member_axis)
         new_state = state.replace(policy=policy, value=value, iteration=state.iteration + 1, key=next_key)
         metrics = {
             **rollout_metrics(config, trajectory, rewards),

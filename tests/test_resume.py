@@ -185,10 +185,15 @@ def test_sweep_members_equal_separate_runs_and_the_table_summarises_seeds(tmp_pa
                 # rounding. Later, their rounding differences have passed through an NPG step whose direction,
                 # with 200 samples for ~1.4K policy weights (a rank-deficient Fisher, CG residual ~1e-2), is
                 # sensitive to them (measured: ~3e-3 relative in the KL after one step), and accuracies may
-                # flip a sample (1/392 of the expert set).
+                # flip a sample (1/392 of the expert set). An accuracy may flip one sample at iteration 0 too: the
+                # vmapped step runs the fit inside a branch (train.cond_per_member), which XLA fuses differently
+                # from the unbatched program, and a logit within rounding of 0 can change sign (seen: expert
+                # accuracy 0.5765 vs 0.5740 while the fit's loss agreed to 1e-5).
                 rtol, atol = (1e-5, 1e-6) if single["iteration"] == 0 else (2e-2, 1e-2)
                 for name in COMPARED:
-                    np.testing.assert_allclose(member[name], single[name], rtol=rtol, atol=atol, err_msg=name)
+                    one_sample = 1.01 / 392 if name.startswith("discriminator_accuracy") else 0.0
+                    np.testing.assert_allclose(member[name], single[name], rtol=rtol, atol=max(atol, one_sample),
+                                               err_msg=name)
 
     # The table: mean and (population) std over the seeds of each configuration's final values.
     with open(sweep / "plots" / "summary.csv", newline="") as file:

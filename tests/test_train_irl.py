@@ -42,6 +42,7 @@ from mjx_irl.train import (
     fixed_reward_value,
     irl_reward_stage,
     make_train,
+    vmap_members,
 )
 
 HORIZON, NUM_TRAJECTORIES, NUM_DEMOS, ITERATIONS = 20, 16, 16, 7
@@ -130,7 +131,7 @@ def irl_runs(demos):
         if method not in cache:
             config = irl_config(method)
             init_fn, train_step = make_train(config, NAN_ENV, demos)
-            init, step = jax.jit(init_fn), jax.jit(train_step)
+            init, step = jax.jit(init_fn), jax.jit(train_step, static_argnames="member_axis")
             initial = init(jax.random.PRNGKey(0), IRLHyperparams.from_config(config.irl))
             cache[method] = (config, init, step, initial, *run(step, initial, ITERATIONS))
         return cache[method]
@@ -271,13 +272,41 @@ def test_metric_keys_are_the_same_for_every_method(demos, irl_runs):
         assert names == keys["ours"], name
 
 
+def test_members_keep_their_own_fit_schedule_under_the_named_member_axis(irl_runs):
+    """``vmap_members`` branches on "some member is due" instead of selecting on every iteration; each member
+    must still fit exactly when its own counter says so, with the values of the plain (select) vmap."""
+    config, init, step, *_ = irl_runs("ours")
+    hyperparams = IRLHyperparams.from_config(config.irl)
+    keys = jax.random.split(jax.random.PRNGKey(5), 2)
+    states = jax.jit(jax.vmap(init, in_axes=(0, None)))(keys, hyperparams)
+    # After 50 fits the ramp asks for 2 policy updates per fit (1 + floor(3 * 50 / 150)): a member at 50 fits
+    # with no update since its last fit is not due; one at 0 fits is.
+    def with_fits_done(fits_done):
+        irl = states.irl.replace(fits_done=jnp.asarray(fits_done, jnp.int32),
+                                 updates_since_fit=jnp.zeros(2, jnp.int32))
+        return states.replace(irl=irl)
+
+    plain, named = jax.jit(jax.vmap(step)), jax.jit(vmap_members(step))
+    for fits_done, fitted in (([0, 50], [1.0, 0.0]), ([50, 50], [0.0, 0.0]), ([0, 0], [1.0, 1.0])):
+        batch = with_fits_done(fits_done)
+        plain_state, plain_metrics = plain(batch)
+        named_state, named_metrics = named(batch)
+        np.testing.assert_array_equal(named_metrics["discriminator_fitted"], fitted, err_msg=str(fits_done))
+        np.testing.assert_array_equal(named_state.irl.fits_done, np.asarray(fits_done) + np.asarray(fitted))
+        # Same computations in two programs: equal up to XLA's float32 round-off.
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), named_metrics,
+                     plain_metrics)
+        jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6),
+                     named_state.irl.reward.discriminator_params, plain_state.irl.reward.discriminator_params)
+
+
 def test_vmap_over_beta_and_omega_matches_separate_runs(irl_runs):
     _, init, step, *_ = irl_runs("ours")
     betas, omegas = np.array([0.0, 0.5, 0.05], np.float32), np.array([0.2, 0.0, 0.4], np.float32)
     keys = jax.random.split(jax.random.PRNGKey(3), 3)
     batched_init = jax.jit(jax.vmap(init))(
         keys, IRLHyperparams(reward_norm_step=jnp.asarray(betas), noise_sample_ratio=jnp.asarray(omegas)))
-    batched_states, batched = run(jax.jit(jax.vmap(step)), batched_init, 3)  # fits at 0 and 1, none at 2
+    batched_states, batched = run(jax.jit(vmap_members(step)), batched_init, 3)  # fits at 0 and 1, none at 2
     member_of = lambda tree, member: jax.tree.map(lambda x: x[member], tree)  # noqa: E731
     for member in range(3):
         hyperparams = IRLHyperparams(reward_norm_step=jnp.float32(betas[member]),
