@@ -31,6 +31,7 @@ CLI::
 
     python -m mjx_irl.demos info FILE [--task TASK]
     python -m mjx_irl.demos generate --task hammer --num 25 --out FILE --policy POLICY_NPZ
+    python -m mjx_irl.demos plan --task relocate --num 25 --out FILE [--workers 2]   (MPPI: mjx_irl/mppi.py; pen too)
 """
 
 from __future__ import annotations
@@ -711,6 +712,18 @@ def _build_parser() -> argparse.ArgumentParser:
     generate.add_argument("--batch-size", type=int, default=None,
                           help="episodes rolled out in parallel (default min(NUM, 64))")
     generate.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    plan = commands.add_parser(
+        "plan", help="plan episodes with MPPI in the reference env and save the successful ones",
+        description="For tasks without an expert policy: run MPPI (mjx_irl/mppi.py) in the Gymnasium-Robotics "
+                    "reference env from reset(seed=SEED), reset(seed=SEED+1), ... and save the first NUM "
+                    "successful episodes (per episode and worker: about a minute for relocate, 20 s for pen).")
+    plan.add_argument("--task", required=True, choices=("pen", "relocate"), help="Adroit task with a planner (mjx_irl/mppi.py)")
+    plan.add_argument("--num", required=True, type=int, help="number of successful trajectories to keep")
+    plan.add_argument("--out", required=True, type=Path, help="output npz path")
+    plan.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (default 0)")
+    plan.add_argument("--max-episodes", type=int, default=None, help="give up after this many (default 2 * NUM)")
+    plan.add_argument("--workers", type=int, default=1, help="episodes planned in parallel processes (default 1)")
+    plan.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     return parser
 
 
@@ -756,6 +769,60 @@ def _generate_command(args: argparse.Namespace) -> DemoSet:
     return demos
 
 
+def _plan_command(args: argparse.Namespace) -> DemoSet:
+    import multiprocessing
+
+    from mjx_irl import mppi
+
+    max_episodes = 2 * args.num if args.max_episodes is None else args.max_episodes
+    if args.num < 1 or max_episodes < args.num or args.workers < 1:
+        raise DemoError("need --num >= 1, --max-episodes >= --num and --workers >= 1")
+    if args.out.exists() and not args.overwrite:
+        raise DemoError(f"{args.out}: file exists (pass --overwrite to replace it)")
+    if not args.out.parent.is_dir():
+        raise DemoError(f"{args.out}: folder {args.out.parent} does not exist")
+    horizon = _make_env(args.task).episode_length
+    min_goal_steps = success_min_goal_steps(args.task)
+    seeds = range(args.seed, args.seed + max_episodes)
+    config = mppi.PLANNERS[args.task].default_config
+    plan = functools.partial(mppi.plan_episode, args.task, horizon=horizon, config=config)
+    kept, rolled = [], 0
+    # spawn: the parent has JAX's threads running, which a forked child must not inherit.
+    with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+        for seed, episode in zip(seeds, pool.imap(plan, seeds)):
+            rolled += 1
+            goal_steps = int(episode["goal_achieved"].sum())
+            success = goal_steps > min_goal_steps
+            print(f"episode {rolled} (reset seed {seed}): {'success' if success else 'failure'}, goal on "
+                  f"{goal_steps} steps, v0 return {episode['rewards'].sum():.1f}, {episode['seconds']:.0f} s",
+                  flush=True)
+            if success:
+                kept.append((seed, episode))
+            if len(kept) == args.num:
+                pool.terminate()
+                break
+    if len(kept) < args.num:
+        raise DemoError(f"only {len(kept)} of {rolled} planned episodes succeeded (needed {args.num}); "
+                        "raise --max-episodes")
+    import gymnasium_robotics
+    import mujoco
+
+    demos = DemoSet(
+        observations=[e["observations"] for _, e in kept], actions=[e["actions"] for _, e in kept],
+        rewards=[e["rewards"] for _, e in kept], goal_achieved=[e["goal_achieved"] for _, e in kept],
+        reset_params=[e["reset_params"] for _, e in kept],
+        metadata={"task": args.task, "source": "mppi_planner_reference_env",
+                  "simulator": f"Gymnasium-Robotics {gymnasium_robotics.__version__} reference env, "
+                               f"MuJoCo {mujoco.__version__}",
+                  "planner": {"config": dataclasses.asdict(config),
+                              "cost": dataclasses.asdict(mppi.PLANNERS[args.task].default_cost)},
+                  "episode_reset_seeds": [seed for seed, _ in kept], "noise_seed": "1000 + reset seed",
+                  "success_rate": len(kept) / rolled, "episodes_rolled_out": rolled, "horizon": horizon,
+                  "min_goal_steps": min_goal_steps, "action": "mppi plan[0], clipped to [-1, 1]"})
+    save_demos(args.out, demos, overwrite=args.overwrite)
+    return demos
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; returns the exit status (2 with a one-line message on bad input)."""
     args = _build_parser().parse_args(argv)
@@ -768,7 +835,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"file: {args.file}")
             print(summarize(demos))
         else:
-            demos = _generate_command(args)
+            demos = _generate_command(args) if args.command == "generate" else _plan_command(args)
             print(f"wrote {args.out}: {demos.num_trajectories} trajectories, "
                   f"success rate {demos.metadata['success_rate']:.3f}")
     except DemoError as error:
