@@ -1,11 +1,13 @@
 """Policy transfer: evaluate one policy in the reference Gymnasium-Robotics env and in our MJX env.
 
     python experiments/transfer.py --task hammer --policy ../shared/reference/dapg_policies/hammer.npz \
-        [--episodes 50] [--backends mujoco,mjx] [--json results.json]
+        [--episodes 50] [--backends mujoco,mjx] [--reference-option noslip_iterations=0] [--json results.json]
 
 The test that matters for the env port: a policy that solves a task in the reference env should solve it in ours
 at a similar rate (issue: target >= 90 % for the released DAPG hammer and door experts, which succeed 50/50 in the
-reference). Prints one line per backend and, with --json, writes both results.
+reference). Prints one line per backend and, with --json, writes both results. ``--reference-option NAME=VALUE``
+(repeatable) sets a field of the reference model's ``opt`` first, to probe what a transfer gap comes from (RESULTS.md:
+the MJX-trained door policy's gap is mostly the reference's noslip solver, which MJX lacks).
 """
 
 from __future__ import annotations
@@ -24,12 +26,27 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50, help="episodes per backend (default: 50)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--backends", default="mujoco,mjx", help="comma-separated subset of mujoco,mjx")
+    parser.add_argument("--reference-option", action="append", default=[], metavar="NAME=VALUE",
+                        help="set the reference model's opt.NAME to VALUE (repeatable), e.g. noslip_iterations=0")
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args()
+    options = {}
+    for item in args.reference_option:
+        name, _, value = item.partition("=")
+        try:
+            options[name] = float(value)
+        except ValueError:
+            parser.error(f"--reference-option {item!r}: expected NAME=NUMBER")
     results = []
     for backend in args.backends.split(","):
-        fn = {"mujoco": evaluate_reference, "mjx": evaluate_mjx}[backend]
-        result = fn(args.task, args.policy, args.episodes, args.seed)
+        if backend == "mujoco":
+            try:
+                result = evaluate_reference(args.task, args.policy, args.episodes, args.seed, options)
+            except ValueError as error:
+                parser.error(str(error))
+            result["reference_options"] = options
+        else:
+            result = evaluate_mjx(args.task, args.policy, args.episodes, args.seed)
         result["policy"] = str(args.policy)
         results.append(result)
         print(f"{args.task:9s} {backend:7s} episodes {result['episodes']:4d}  success {result['success_rate']:6.1%}  "

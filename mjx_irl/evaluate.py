@@ -23,6 +23,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -66,8 +67,14 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0) -> dict:
     return result
 
 
-def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0) -> dict:
-    """The same on the reference CPU env, ``env.reset(seed=seed + i)`` for episode i."""
+def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
+                       model_options: Mapping[str, float] | None = None) -> dict:
+    """The same on the reference CPU env, ``env.reset(seed=seed + i)`` for episode i.
+
+    ``model_options``: fields of the reference model's ``opt`` to set first, for sim-to-sim probes (e.g.
+    ``{"noslip_iterations": 0}``: the reference without the noslip solver, which MJX lacks). An unknown name
+    raises ValueError.
+    """
     import jax
 
     from mjx_irl.envs import make
@@ -77,6 +84,11 @@ def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0) -> 
 
     horizon = make(task).episode_length
     ref = make_reference(task)
+    for name, value in (model_options or {}).items():
+        current = getattr(ref.model.opt, name, None) if not name.startswith("_") else None
+        if not isinstance(current, (int, float)):
+            raise ValueError(f"the reference model has no scalar option {name!r} (see mujoco.MjOption)")
+        setattr(ref.model.opt, name, int(value) if isinstance(current, int) else float(value))
     policy = load_policy_npz(_policy_path(policy_path))
     act = jax.jit(lambda o: mean_action(policy, o))
     success, returns = [], []
