@@ -37,6 +37,8 @@ VARIANTS = {
     "ls_iterations=12": {"ls_iterations": 12},  # the default until 2026-12-15 (6 now: RESULTS.md)
     "ls_iterations=4": {"ls_iterations": 4},  # matched 12 within 6e-8 in short CPU rollouts (RESULTS.md)
     "no hand self-collisions": {"hand_self_collisions": False},
+    # the candidate noslip stand-in (RESULTS.md, door transfer); MJX needs the condim-1 self-collisions gone
+    "elliptic cones": {"cone": "elliptic", "hand_self_collisions": False},
 }
 
 

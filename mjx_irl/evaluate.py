@@ -43,8 +43,9 @@ def _policy_path(path: str | Path) -> Path:
     return path
 
 
-def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0) -> dict:
-    """Success rate and v0 return of the mean-action policy over ``episodes`` MJX episodes (one batch)."""
+def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None) -> dict:
+    """Success rate and v0 return of the mean-action policy over ``episodes`` MJX episodes (one batch);
+    ``sim``: the env's ``SimConfig`` (None: the default)."""
     import jax
     import jax.numpy as jnp
 
@@ -53,7 +54,7 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0) -> dict:
     from mjx_irl.rl.rollout import episode_success, success_min_steps
     from mjx_irl.rl.rollout import rollout
 
-    env = make(task)
+    env = make(task) if sim is None else make(task, sim)
     policy = load_policy_npz(_policy_path(policy_path))
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     run = jax.jit(lambda p, k: rollout(env, p, k, jax.random.PRNGKey(0), deterministic=True))

@@ -90,6 +90,17 @@ class SimConfig:
     # ours (RESULTS.md, "contact cap"): at most this many contacts of each condim reach the solver, the deepest
     # first (MJX's ``max_contact_points``); the most ever active at once was 15 (hammer expert). -1: no cap.
     max_contact_points: int = 32
+    # "pyramidal" (shipped) or "elliptic": a candidate stand-in for the reference's noslip, which MJX lacks
+    # (RESULTS.md, "The gap is mostly noslip"). MJX has no condim-1 contacts under elliptic cones, and the hand
+    # self-collision pairs are condim 1, so "elliptic" needs hand_self_collisions=False.
+    cone: str = "pyramidal"
+
+    def __post_init__(self):
+        if self.cone not in ("pyramidal", "elliptic"):
+            raise ValueError(f"cone must be 'pyramidal' or 'elliptic', got {self.cone!r}")
+        if self.cone == "elliptic" and self.hand_self_collisions:
+            raise ValueError("cone='elliptic' needs hand_self_collisions=False (those pairs are condim 1, which "
+                             "MJX cannot simulate under elliptic cones)")
 
 
 def reference_model(task: str) -> mujoco.MjModel:
@@ -192,6 +203,7 @@ def build_model(
     spec.option.noslip_iterations = 0
     spec.option.iterations = sim.solver_iterations
     spec.option.ls_iterations = sim.ls_iterations
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC if sim.cone == "elliptic" else mujoco.mjtCone.mjCONE_PYRAMIDAL
     if sim.max_contact_points >= 0:
         spec.add_numeric(name="max_contact_points", data=[sim.max_contact_points])  # read by MJX's collision
     model = spec.compile()
