@@ -111,6 +111,7 @@ class RunOptions:
       sweep_chunk: members per compiled chunk asked for, None to estimate it.
       demos: absolute path of the demonstrations, None for none (npg).
       fixed_reward: absolute path of a reward export to train on, None to learn or use the env's.
+      cone: the MJX contacts' friction cone (``SimConfig.cone``; "elliptic" turns the hand self-collisions off).
     """
 
     task: str
@@ -127,6 +128,7 @@ class RunOptions:
     sweep_chunk: int | None = None
     demos: str | None = None
     fixed_reward: str | None = None
+    cone: str = "pyramidal"  # runs before 2026-12-15 have no such entry in config.json: pyramidal
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunOptions:
@@ -240,6 +242,10 @@ def build_parser() -> argparse.ArgumentParser:
     add("--mask", action=argparse.BooleanOptionalAction,
         help="feed the reward model only the task features of the observation (Orbik et al.). Default: on for "
              "ours and ours-no-noise, off for airl and gail")
+    add("--cone", choices=("pyramidal", "elliptic"),
+        help="friction cone of the MJX contacts. Default pyramidal (as shipped); elliptic, with the hand "
+             "self-collisions off (MJX has no condim-1 contacts under it), stands in for the reference's noslip, "
+             "which MJX lacks (experiments/RESULTS.md, door transfer)")
     add("--seed", type=int, help=f"PRNG seed. Default {train.TrainConfig.seed} (hand_dapg dapg.txt)")
     add("--seeds", type=cli.parse_seeds,
         help="train several seeds at once, vmapped, e.g. 0-4 or 0,2,5 (replaces --seed)")
@@ -348,6 +354,7 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         sweep=sweep,
         sweep_chunk=flags.get("sweep_chunk"),
         demos=demos,
+        cone=flags.get("cone", "pyramidal"),
         fixed_reward=fixed_reward,
     )
 
@@ -406,14 +413,14 @@ def task_sizes(task: str) -> tuple[int, int]:
     return env.observation_size, env.action_size
 
 
-def make_env(task: str):
+def make_env(task: str, cone: str = "pyramidal"):
     if task in TEST_TASKS:
         from mjx_irl.envs.point_mass import PointMass
 
         return PointMass()
-    from mjx_irl.envs import make
+    from mjx_irl.envs import SimConfig, make
 
-    return make(task)
+    return make(task, SimConfig(cone=cone, hand_self_collisions=cone != "elliptic"))
 
 
 def load_demo_set(options: RunOptions) -> DemoSet | None:
@@ -552,7 +559,7 @@ def build_trainer(options: RunOptions, demo_set: DemoSet | None, fixed_reward, c
     ``chunk_size`` None puts all members in one chunk (``compile_step`` may shrink it). ``env_sharding``
     splits each iteration's env batch over devices (``train.make_train``; single runs on several devices).
     """
-    env = make_env(options.task)
+    env = make_env(options.task, options.cone)
     config = train_config_of(options)
     demos = None if demo_set is None else train.demos_for_training(demo_set, env.episode_length)
     try:

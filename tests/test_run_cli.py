@@ -99,6 +99,22 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
     assert "point_mass" not in text and "sleep" not in text  # the test hooks stay hidden
 
 
+def test_cone_flag_reaches_the_env_and_old_configs_read_as_pyramidal():
+    import mujoco
+
+    parser = run.build_parser()
+    options = run.resolve_options(parser.parse_args(["--task", "door", "--method", "dapg", "--cone", "elliptic"]),
+                                  None, "cpu")
+    assert options.cone == "elliptic"
+    env = run.make_env(options.task, options.cone)
+    assert env.mj_model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and (env.mj_model.pair_dim > 1).all()
+    default = run.resolve_options(parser.parse_args(["--task", "door", "--method", "dapg"]), None, "cpu")
+    assert default.cone == "pyramidal"
+    stored = runlog.config_to_json(default)
+    del stored["cone"]  # a config.json written before the flag existed
+    assert run.RunOptions.from_json(stored) == default
+
+
 # --------------------------------------------------------------------------------------------------
 # bad input: exit 2, one line on stderr, nothing written
 
