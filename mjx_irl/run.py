@@ -744,7 +744,9 @@ def load_run_config(run_dir: str | Path) -> tuple[RunOptions, dict[str, Any]]:
     _rejects(not config_json.is_file(), f"no run in {run_dir} (no config.json)")
     try:
         saved = json.loads(config_json.read_text(encoding="utf-8"))
-        return RunOptions.from_json(saved["options"]), saved
+        options = RunOptions.from_json(saved["options"])
+        # Options added since the run started (cone, 2026-12-15) take their defaults, which the run had.
+        return options, {**saved, "options": runlog.config_to_json(options)}
     except (ValueError, KeyError, TypeError) as error:
         raise UsageError(f"{config_json} is not a run configuration of this version ({error})") from None
 
