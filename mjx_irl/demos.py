@@ -781,7 +781,8 @@ def _plan_command(args: argparse.Namespace) -> DemoSet:
         raise DemoError(f"{args.out}: file exists (pass --overwrite to replace it)")
     if not args.out.parent.is_dir():
         raise DemoError(f"{args.out}: folder {args.out.parent} does not exist")
-    horizon = _make_env(args.task).episode_length
+    env = _make_env(args.task)
+    horizon = env.episode_length
     min_goal_steps = success_min_goal_steps(args.task)
     seeds = range(args.seed, args.seed + max_episodes)
     config = mppi.PLANNERS[args.task].default_config
@@ -810,7 +811,7 @@ def _plan_command(args: argparse.Namespace) -> DemoSet:
     demos = DemoSet(
         observations=[e["observations"] for _, e in kept], actions=[e["actions"] for _, e in kept],
         rewards=[e["rewards"] for _, e in kept], goal_achieved=[e["goal_achieved"] for _, e in kept],
-        reset_params=[e["reset_params"] for _, e in kept],
+        reset_params=[env.from_reference_state(e["reset_state"])[2] for _, e in kept],
         metadata={"task": args.task, "source": "mppi_planner_reference_env",
                   "simulator": f"Gymnasium-Robotics {gymnasium_robotics.__version__} reference env, "
                                f"MuJoCo {mujoco.__version__}",

@@ -248,28 +248,18 @@ class PenPlanner(Planner):
 PLANNERS: dict[str, type[Planner]] = {"relocate": RelocatePlanner, "pen": PenPlanner}
 
 
-def reset_params(task: str, env) -> dict[str, np.ndarray]:
-    """The reset parameters the reference reset drew, under the names of our MJX env (``sample_params``)."""
-    model = env.model
-    if task == "relocate":
-        return {"obj_pos": np.array(model.body("Object").pos, np.float32),
-                "target_pos": np.array(model.site("target").pos, np.float32)}
-    if task == "pen":
-        return {"desired_orien": np.array(model.body("target").quat, np.float32)}
-    raise ValueError(f"no MPPI planner for task {task!r}; planned tasks: {', '.join(PLANNERS)}")
-
-
 def plan_episode(task: str, seed: int, horizon: int, config: MPPIConfig | None = None,
                  log: Callable[[str], None] | None = None) -> dict[str, Any]:
     """One episode of ``horizon`` steps in the reference env from ``reset(seed=seed)``, actions from MPPI (its
     noise seeded by ``1000 + seed``). Returns observations (T, obs) before each action, actions (T, A) as
-    executed, v0 rewards (T,), goal flags (T,) after each step, reset params and the wall seconds. ``config``
-    None: the task planner's ``default_config``."""
+    executed, v0 rewards (T,), goal flags (T,) after each step, the reference's ``get_env_state()`` after the
+    reset (our env's ``from_reference_state`` reads the reset parameters from it) and the wall seconds.
+    ``config`` None: the task planner's ``default_config``."""
     if task not in PLANNERS:
         raise ValueError(f"no MPPI planner for task {task!r}; planned tasks: {', '.join(PLANNERS)}")
     env = make_reference(task)
     obs, _ = env.reset(seed=seed)
-    params = reset_params(task, env)
+    reset_state = env.get_env_state()
     planner = PLANNERS[task](env, config, rng=np.random.default_rng(1000 + seed))
     observations, actions, rewards, goals = [], [], [], []
     start = time.perf_counter()
@@ -286,4 +276,4 @@ def plan_episode(task: str, seed: int, horizon: int, config: MPPIConfig | None =
     env.close()
     return {"observations": np.asarray(observations, np.float32), "actions": np.asarray(actions, np.float32),
             "rewards": np.asarray(rewards, np.float32), "goal_achieved": np.asarray(goals, np.bool_),
-            "reset_params": params, "seconds": time.perf_counter() - start}
+            "reset_state": reset_state, "seconds": time.perf_counter() - start}

@@ -80,11 +80,13 @@ def test_shipped_planner_demos_are_25_successful_full_length_episodes(planned):
 def test_shipped_planner_demos_replay_in_the_reference_env(planned):
     """Replaying the recorded actions from reset(seed) reproduces every observation, v0 reward and goal flag."""
     task, demos = planned
+    ours = make(task)
     for index in dict((t, i) for t, _, i in PLANNED)[task]:
         seed = demos.metadata["episode_reset_seeds"][index]
         env = make_reference(task)
         obs, _ = env.reset(seed=seed)
-        for name, value in mppi.reset_params(task, env).items():
+        _, _, params = ours.from_reference_state(env.get_env_state())
+        for name, value in params.items():
             np.testing.assert_allclose(value, demos.reset_params[index][name], atol=1e-7, err_msg=name)
         for t, action in enumerate(demos.actions[index]):
             np.testing.assert_allclose(obs, demos.observations[index][t], atol=1e-6, err_msg=f"{index}: step {t}")
