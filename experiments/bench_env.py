@@ -28,7 +28,7 @@ import numpy as np
 
 from mjx_irl.envs import SimConfig, make
 from mjx_irl.envs.hand import mjx
-from report import finish_report, git_commit  # experiments/report.py
+from report import finish_report, git_commit, gpu_timing_lock  # experiments/report.py
 
 VARIANTS = {
     "no contact cap": {"max_contact_points": -1},
@@ -37,8 +37,9 @@ VARIANTS = {
     "ls_iterations=12": {"ls_iterations": 12},  # the default until 2026-12-15 (6 now: RESULTS.md)
     "ls_iterations=4": {"ls_iterations": 4},  # matched 12 within 6e-8 in short CPU rollouts (RESULTS.md)
     "no hand self-collisions": {"hand_self_collisions": False},
-    # the candidate noslip stand-in (RESULTS.md, door transfer); MJX needs the condim-1 self-collisions gone
-    "elliptic cones": {"cone": "elliptic", "hand_self_collisions": False},
+    # the candidate noslip stand-in (RESULTS.md, door transfer); its self-collisions are condim 3
+    "elliptic cones": {"cone": "elliptic"},
+    "elliptic cones, no hand self-collisions": {"cone": "elliptic", "hand_self_collisions": False},
 }
 
 
@@ -153,13 +154,14 @@ def main() -> None:
     with concurrent.futures.ThreadPoolExecutor(args.compile_workers) as pool:
         jobs = list(pool.map(lambda job: compile_job(job, args.steps), jobs))
     print(f"compiled {len(jobs)} programs in {time.perf_counter() - start:.0f} s", flush=True)
-    for job in jobs:
-        row = time_job(job, args.steps, args.repeats)
-        lines.append(f"| {row['task']} | {row['setting']} | {row['batch']} | {row['steps_per_s']:,.0f} | "
-                     f"{row['compile_s']:.0f} | {row['contact_pairs']} | {row['contact_slots']} | "
-                     f"{row['constraint_rows']} | {row['finite']} |")
-        print(lines[-1], flush=True)
-        job.compiled = None  # free the executable before the next one runs
+    with gpu_timing_lock():
+        for job in jobs:
+            row = time_job(job, args.steps, args.repeats)
+            lines.append(f"| {row['task']} | {row['setting']} | {row['batch']} | {row['steps_per_s']:,.0f} | "
+                         f"{row['compile_s']:.0f} | {row['contact_pairs']} | {row['contact_slots']} | "
+                         f"{row['constraint_rows']} | {row['finite']} |")
+            print(lines[-1], flush=True)
+            job.compiled = None  # free the executable before the next one runs
     if args.reference:
         lines += ["", "| task | reference CPU env steps/s (1 core) |", "|---|---|"]
         for task in args.tasks.split(","):

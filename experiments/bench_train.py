@@ -28,7 +28,7 @@ from mjx_irl import train
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import make
 from mjx_irl.irl.config import IRLHyperparams
-from report import finish_report, git_commit  # experiments/report.py
+from report import finish_report, git_commit, gpu_timing_lock  # experiments/report.py
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demos"
 
@@ -115,9 +115,10 @@ def main() -> None:
     print(f"compiled {len(jobs)} programs in {time.perf_counter() - start:.0f} s", flush=True)
     horizon = make(args.task).episode_length
     results = []
-    for job in jobs:
-        results.append(time_job(job, args.iterations, horizon))
-        emit(results[-1])
+    with gpu_timing_lock():
+        for job in jobs:
+            results.append(time_job(job, args.iterations, horizon))
+            emit(results[-1])
     if args.sweep_members:
         single = next(r for r in results if r["method"] == "ours" and r["members"] == 1 and r["trajectories"] == sweep_n)
         swept = results[-1]

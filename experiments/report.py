@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import os
 import subprocess
 
 
@@ -20,3 +23,21 @@ def finish_report(lines: list[str], out: str | None) -> None:
     if out:
         with open(out, "a") as f:
             f.write(text + "\n")
+
+
+@contextlib.contextmanager
+def gpu_timing_lock():
+    """Hold the file lock named by ``$BENCH_GPU_LOCK`` (if set) while timing.
+
+    Benchmarks started side by side then compile together but time one at a time, so no timing shares the GPU.
+    """
+    path = os.environ.get("BENCH_GPU_LOCK")
+    if not path:
+        yield
+        return
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)

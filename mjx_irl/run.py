@@ -111,7 +111,7 @@ class RunOptions:
       sweep_chunk: members per compiled chunk asked for, None to estimate it.
       demos: absolute path of the demonstrations, None for none (npg).
       fixed_reward: absolute path of a reward export to train on, None to learn or use the env's.
-      cone: the MJX contacts' friction cone (``SimConfig.cone``; "elliptic" turns the hand self-collisions off).
+      cone: the MJX contacts' friction cone (``SimConfig.cone``).
     """
 
     task: str
@@ -243,9 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="feed the reward model only the task features of the observation (Orbik et al.). Default: on for "
              "ours and ours-no-noise, off for airl and gail")
     add("--cone", choices=("pyramidal", "elliptic"),
-        help="friction cone of the MJX contacts. Default pyramidal (as shipped); elliptic, with the hand "
-             "self-collisions off (MJX has no condim-1 contacts under it), stands in for the reference's noslip, "
-             "which MJX lacks (experiments/RESULTS.md, door transfer)")
+        help="friction cone of the MJX contacts. Default pyramidal (as shipped); elliptic (the hand "
+             "self-collisions become near-frictionless condim 3) stands in for the reference's noslip, which MJX "
+             "lacks (experiments/RESULTS.md, door transfer)")
     add("--seed", type=int, help=f"PRNG seed. Default {train.TrainConfig.seed} (hand_dapg dapg.txt)")
     add("--seeds", type=cli.parse_seeds,
         help="train several seeds at once, vmapped, e.g. 0-4 or 0,2,5 (replaces --seed)")
@@ -420,7 +420,7 @@ def make_env(task: str, cone: str = "pyramidal"):
         return PointMass()
     from mjx_irl.envs import SimConfig, make
 
-    return make(task, SimConfig(cone=cone, hand_self_collisions=cone != "elliptic"))
+    return make(task, SimConfig(cone=cone))
 
 
 def load_demo_set(options: RunOptions) -> DemoSet | None:

@@ -106,6 +106,28 @@ def test_one_step_same_physics(task, record_property):
     assert worst < ONE_STEP_WORST_BOUND[task]
 
 
+def test_elliptic_cones_keep_hammer_one_step_physics():
+    """The noslip stand-in (``SimConfig(cone="elliptic")``) against the shipped reference, hammer's bounds.
+
+    Its condim-3, least-friction self-collision pairs must act like the shipped frictionless condim-1 ones: with
+    the pairs dropped instead, the worst state moved from 1.5e-3 to 2.0e-2, above the bound (RESULTS.md, 2026-12-15).
+    Door is not held to its bound here: one of its states moves to 7.7e-2 under elliptic cones (RESULTS.md).
+    """
+    env, one_step = _one_step_with("hammer", SimConfig(cone="elliptic"))
+    assert env.mj_model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    ref = _pair("hammer")[1]
+    states, actions = _states("hammer")
+    diffs = []
+    for state, action in zip(states, actions):
+        set_state(ref, state)
+        ref.step(action)
+        ours = one_step(*_ours(env, state), jnp.asarray(action))
+        diffs.append(float(np.max(np.abs(np.asarray(ours.data.qpos) - ref.data.qpos))))
+    print(f"hammer, elliptic cones: median {np.median(diffs):.2e}, worst {max(diffs):.2e}")
+    assert np.median(diffs) < ONE_STEP_MEDIAN_BOUND
+    assert max(diffs) < ONE_STEP_WORST_BOUND["hammer"]
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_reset_distribution_matches_reference(task):
     """The randomised task parameters span the same ranges as the reference's resets."""

@@ -63,6 +63,9 @@ TABLE = "table_top"  # the table geom is unnamed as shipped; build_model names i
 # hand-table contacts; the one-step parity test found middle phalanges on the table in relocate.
 WORLD_PAIRS = [(g, TABLE) for g in HAND + ARM]
 
+# MuJoCo's least friction coefficient (mjMINMU): a condim-3 stand-in for the frictionless condim-1 self-collisions.
+SELF_COLLISION_FRICTION = 1e-5
+
 _PRIMITIVES = {int(t) for t in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CAPSULE)}
 
 
@@ -91,16 +94,14 @@ class SimConfig:
     # first (MJX's ``max_contact_points``); the most ever active at once was 15 (hammer expert). -1: no cap.
     max_contact_points: int = 32
     # "pyramidal" (shipped) or "elliptic": a candidate stand-in for the reference's noslip, which MJX lacks
-    # (RESULTS.md, "The gap is mostly noslip"). MJX has no condim-1 contacts under elliptic cones, and the hand
-    # self-collision pairs are condim 1, so "elliptic" needs hand_self_collisions=False.
+    # (RESULTS.md, "The gap is mostly noslip"). MJX has no condim-1 contacts under elliptic cones, so there the
+    # hand self-collision pairs (condim 1, frictionless, as shipped) become condim 3 with MuJoCo's least friction
+    # (RESULTS.md: dropping them instead took hammer's one-step parity from 1.5e-3 to 2.0e-2; this keeps 1.4e-3).
     cone: str = "pyramidal"
 
     def __post_init__(self):
         if self.cone not in ("pyramidal", "elliptic"):
             raise ValueError(f"cone must be 'pyramidal' or 'elliptic', got {self.cone!r}")
-        if self.cone == "elliptic" and self.hand_self_collisions:
-            raise ValueError("cone='elliptic' needs hand_self_collisions=False (those pairs are condim 1, which "
-                             "MJX cannot simulate under elliptic cones)")
 
 
 def reference_model(task: str) -> mujoco.MjModel:
@@ -186,9 +187,12 @@ def build_model(
     for g in spec.geoms:
         g.contype = 0
         g.conaffinity = 0
-    if not sim.hand_self_collisions:
-        for p in list(spec.pairs):
+    for p in list(spec.pairs):  # the shipped explicit pairs are the hand self-collisions
+        if not sim.hand_self_collisions:
             spec.delete(p)
+        elif sim.cone == "elliptic":
+            p.condim = 3
+            p.friction = [SELF_COLLISION_FRICTION] * 2 + list(p.friction[2:])
     for n1, n2 in contact_pairs:
         e1, e2 = edited.geom(n1).id, edited.geom(n2).id
         r1, r2 = _reference_geom_id(ref, edited, e1), _reference_geom_id(ref, edited, e2)
