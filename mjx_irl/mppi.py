@@ -249,15 +249,17 @@ PLANNERS: dict[str, type[Planner]] = {"relocate": RelocatePlanner, "pen": PenPla
 
 
 def plan_episode(task: str, seed: int, horizon: int, config: MPPIConfig | None = None,
-                 log: Callable[[str], None] | None = None) -> dict[str, Any]:
+                 log: Callable[[str], None] | None = None,
+                 make_env: Callable[[str], Any] = make_reference) -> dict[str, Any]:
     """One episode of ``horizon`` steps in the reference env from ``reset(seed=seed)``, actions from MPPI (its
     noise seeded by ``1000 + seed``). Returns observations (T, obs) before each action, actions (T, A) as
     executed, v0 rewards (T,), goal flags (T,) after each step, the reference's ``get_env_state()`` after the
     reset (our env's ``from_reference_state`` reads the reset parameters from it) and the wall seconds.
-    ``config`` None: the task planner's ``default_config``."""
+    ``config`` None: the task planner's ``default_config``. ``make_env(task)`` makes the env (default: the
+    reference; ``experiments/planner_fidelity.py`` passes the reference env simulating other models)."""
     if task not in PLANNERS:
         raise ValueError(f"no MPPI planner for task {task!r}; planned tasks: {', '.join(PLANNERS)}")
-    env = make_reference(task)
+    env = make_env(task)
     obs, _ = env.reset(seed=seed)
     reset_state = env.get_env_state()
     planner = PLANNERS[task](env, config, rng=np.random.default_rng(1000 + seed))

@@ -27,7 +27,9 @@ NUM_RANDOM_STATES = 15  # 20 states per task in all
 # deep in the table: 4 Newton iterations do not converge there (0.69 rad; 8 or more iterations: 0.10 rad).
 ONE_STEP_MEDIAN_BOUND = 2e-3  # rad or m, median over the 20 states
 ONE_STEP_CLOSE = 1e-2  # all states but at most one agree within this
-ONE_STEP_WORST_BOUND = {"hammer": 1e-2, "door": 6e-2, "pen": 3e-2, "relocate": 1.0}
+# Pen since 2026-12-16 (the cylinder kept, a prism twin only against the palm boxes): median 1.4e-5, worst 2.3e-3;
+# the all-prism pen before had 4.2e-4 and 1.1e-2, which this bound rejects.
+ONE_STEP_WORST_BOUND = {"hammer": 1e-2, "door": 6e-2, "pen": 5e-3, "relocate": 1.0}
 
 
 @functools.cache

@@ -1,9 +1,13 @@
-"""``evaluate.evaluate_reference``'s model options (the sim-to-sim probes of ``experiments/transfer.py``)."""
+"""The reference env's sim-to-sim probes: ``evaluate.evaluate_reference``'s model options
+(``experiments/transfer.py``) and ``reference.use_model`` (``experiments/planner_fidelity.py``)."""
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from mjx_irl.envs import make
+from mjx_irl.envs.reference import make_reference, use_model
 from mjx_irl.evaluate import evaluate_reference
 
 DOOR_EXPERT = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dapg_policies" / "door.npz"
@@ -20,3 +24,25 @@ def test_a_reference_option_changes_the_simulation_and_a_wrong_name_is_refused()
         evaluate_reference("door", DOOR_EXPERT, episodes=1, model_options={"noslip": 0})
     with pytest.raises(ValueError, match="no scalar option 'gravity'"):
         evaluate_reference("door", DOOR_EXPERT, episodes=1, model_options={"gravity": 0})
+
+
+def _random_steps(env, seed=0, steps=10):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    trace = [obs]
+    for _ in range(steps):
+        obs, reward, *_ = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+        trace += [obs, np.array([reward])]
+    return np.concatenate(trace)
+
+
+def test_use_model_runs_the_reference_code_on_the_given_model():
+    shipped = _random_steps(make_reference("pen"))
+    same = make_reference("pen")
+    use_model(same, make_reference("pen").model)  # another copy of the shipped model: the same episode
+    np.testing.assert_array_equal(_random_steps(same), shipped)
+    ours = make_reference("pen")
+    use_model(ours, make("pen").mj_model)  # our edits (no noslip, 4/6 solver iterations): other physics
+    swapped = _random_steps(ours)
+    assert swapped.shape == shipped.shape and not np.array_equal(swapped, shipped)
+    np.testing.assert_allclose(swapped[:45], shipped[:45], atol=1e-6)  # the same reset (seeded), before any step

@@ -27,3 +27,31 @@ def test_elliptic_cones_reach_the_model_with_the_self_collisions_as_near_frictio
         pyramidal.mj_model.npair - 19
     with pytest.raises(ValueError, match="cone must be"):
         SimConfig(cone="round")
+
+
+def test_pen_cylinder_meets_the_phalanges_and_table_and_its_prism_twin_the_palm_boxes():
+    from mjx_irl.envs import hand
+    from mjx_irl.envs.pen import PEN_PRISM
+
+    m = make("pen").mj_model
+    ref = hand.reference_model("pen")
+    partner = {}
+    for i in range(m.npair):
+        names = {m.geom(m.pair_geom1[i]).name, m.geom(m.pair_geom2[i]).name}
+        for mine in ({"pen", PEN_PRISM} & names):
+            partner.setdefault(mine, set()).update(names - {mine})
+        if PEN_PRISM in names:  # the twin's pairs carry the shipped pen geom's contact parameters
+            assert m.pair_dim[i] == ref.geom_condim[ref.geom("pen").id] == 4
+            # MuJoCo's rule for two geoms of equal priority: the larger friction of each kind
+            palm = ref.geom((names - {PEN_PRISM}).pop()).id
+            slide, spin, roll = np.maximum(ref.geom_friction[ref.geom("pen").id], ref.geom_friction[palm])
+            np.testing.assert_allclose(m.pair_friction[i], [slide, slide, spin, roll, roll])
+            assert m.pair_margin[i] == 0.0  # a mesh pair goes through MJX's convex path, which ignores margins
+        elif "pen" in names:
+            assert m.pair_margin[i] == pytest.approx(0.001)  # cylinders keep the shipped margins (0.5 mm each)
+    assert partner["pen"] == set(hand.FINGERTIPS + hand.MIDDLES + hand.PROXIMALS) | {hand.TABLE}
+    assert partner[PEN_PRISM] == set(hand.PALM)
+    assert m.geom(PEN_PRISM).type == mujoco.mjtGeom.mjGEOM_MESH and m.geom("pen").type == mujoco.mjtGeom.mjGEOM_CYLINDER
+    # the twin adds no mass: the pen body keeps the shipped mass and inertia
+    np.testing.assert_allclose(m.body("Object").mass, ref.body("Object").mass)
+    np.testing.assert_allclose(m.body("Object").inertia, ref.body("Object").inertia)

@@ -13,6 +13,7 @@ from mjx_irl.envs.rotations import euler2quat
 
 TARGET_EULER_RANGE = (-1.0, 1.0)  # reference reset_model: target Euler x, y ~ U(-1, 1), z = 0
 PRISM_SIDES = 16
+PEN_PRISM = "pen_prism"  # the pen's collision twin against the palm boxes
 
 
 def prism_vertices(radius: float, half_length: float, sides: int = PRISM_SIDES) -> np.ndarray:
@@ -33,20 +34,26 @@ class PenEnv(hand.AdroitHandEnv):
     # orientation (33-35), target orientation (36-38), position error (39-41), orientation error (42-44).
     task_feature_indices = tuple(range(24, 45))
 
-    def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:
-        # Pen: cylinder -> 16-sided prism mesh of equal cross-section and length. MJX has no cylinder-box collision
-        # (the palm boxes); the prism keeps the flat ends a capsule would lose (findings: capsule pen -> expert
-        # 25 % vs 75 %).
+    def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> dict[str, str]:
+        # The pen cylinder stays a cylinder against what MJX collides it with (the capsule phalanges, the table
+        # plane). Against the palm boxes, which MJX cannot collide with a cylinder, a collision twin stands in:
+        # a 16-sided prism mesh of equal cross-section and length in the cylinder's place. A prism for every pair
+        # (until 2026-12-16) made the pen much harder to turn in the hand: MPPI, which succeeds in the reference,
+        # failed with it, in the reference model too, and succeeded again with the cylinder (RESULTS.md, "pen").
+        # A capsule loses the flat ends (findings: capsule pen -> expert 25 % vs 75 %).
         pen = spec.geom("pen")
         spec.add_mesh(name="pen_prism", uservert=prism_vertices(pen.size[0], pen.size[1]).ravel().tolist())
-        pen.type = mujoco.mjtGeom.mjGEOM_MESH
-        pen.meshname = "pen_prism"
-        hand.keep_reference_inertia(spec, ref, "Object")
+        spec.body("Object").add_geom(name=PEN_PRISM, type=mujoco.mjtGeom.mjGEOM_MESH, meshname="pen_prism",
+                                     pos=pen.pos, quat=pen.quat, rgba=[0, 0, 0, 0], group=3)
+        hand.keep_reference_inertia(spec, ref, "Object")  # the twin adds no mass
         # The target is a goal marker; as shipped it is collidable (nothing in the task touches it). It gets no
         # contact pairs.
+        return {PEN_PRISM: "pen"}
 
     def _contact_pairs(self, sim: hand.SimConfig) -> list[tuple[str, str]]:
-        return hand.pairs(hand.HAND, ("pen",)) + [("pen", hand.TABLE)] + hand.WORLD_PAIRS
+        phalanges = hand.FINGERTIPS + hand.MIDDLES + hand.PROXIMALS
+        return (hand.pairs(phalanges, ("pen",)) + hand.pairs(hand.PALM, (PEN_PRISM,)) + [("pen", hand.TABLE)]
+                + hand.WORLD_PAIRS)
 
     def sample_params(self, key: jax.Array) -> dict[str, jax.Array]:
         lo, hi = TARGET_EULER_RANGE

@@ -36,6 +36,16 @@ def make_reference(task: str):
         return gym.make(ENV_IDS[task]).unwrapped
 
 
+def use_model(env, model) -> None:
+    """Make the reference env simulate ``model`` (an ``mujoco.MjModel``) with its own reset, observation, reward
+    and success code: e.g. our edited model in CPU MuJoCo, to tell the edits' effect from MJX's. The model must
+    keep the shipped bodies, sites, joints and actuators, with their ids (our edits do)."""
+    import mujoco
+
+    env.model = model
+    env.data = mujoco.MjData(model)
+
+
 def _position(env, kind: str, name: str) -> np.ndarray:
     return env.data.site(name).xpos if kind == "site" else env.data.body(name).xpos
 

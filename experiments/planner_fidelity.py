@@ -1,0 +1,78 @@
+"""Fidelity by planning: MPPI's success in the reference env against the reference env simulating other models.
+
+    python experiments/planner_fidelity.py --task pen --seeds 0,1,5 [--models reference,ours] [--out FILE]
+
+A task with no expert policy (pen, relocate) has no policy-level fidelity check; the planner is one. MPPI
+(``mjx_irl/mppi.py``, the settings that made the shipped demonstrations) plans and acts in the reference env's own
+code (reset, reward, success), while the physics comes from one of these models, all in CPU MuJoCo:
+
+- ``reference``: the shipped model, as the reference env builds it;
+- ``reference-no-noslip``: the same without its noslip solver (MJX has none);
+- ``ours``: our edited model (``make(task).mj_model``: stand-in geometry, explicit contact pairs, no noslip) with
+  the reference's solver iterations, since MJX's 4 Newton iterations converge like them (RESULTS.md);
+- ``ours-elliptic``: the same under ``SimConfig(cone="elliptic")``.
+
+A model on which the planner succeeds far less than on the reference is harder to manipulate than the task; that is
+how the pen prism stand-in was found (RESULTS.md, 2026-12-16). Reports the goal steps of each episode (the demos'
+success needs 20 of 100 on pen) and the mean. Episodes take 20-100 s each on this project's 2 CPU cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import statistics
+
+from mjx_irl import mppi
+from mjx_irl.envs import SimConfig, make
+from mjx_irl.envs.reference import make_reference, use_model
+from report import finish_report, git_commit  # experiments/report.py
+
+
+def model_factory(name: str):
+    def make_env(task: str):
+        env = make_reference(task)
+        if name == "reference":
+            return env
+        if name == "reference-no-noslip":
+            env.model.opt.noslip_iterations = 0
+            return env
+        sim = {"ours": SimConfig(), "ours-elliptic": SimConfig(cone="elliptic")}[name]
+        model = make(task, sim).mj_model
+        model.opt.iterations, model.opt.ls_iterations = env.model.opt.iterations, env.model.opt.ls_iterations
+        use_model(env, model)
+        return env
+
+    return make_env
+
+
+MODELS = ("reference", "reference-no-noslip", "ours", "ours-elliptic")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", default="pen", choices=sorted(mppi.PLANNERS))
+    parser.add_argument("--seeds", default="0,1,5", help="reset seeds (default 0,1,5)")
+    parser.add_argument("--models", default="reference,ours", help=f"comma-separated, of {', '.join(MODELS)}")
+    parser.add_argument("--out", help="append the Markdown table to this file")
+    args = parser.parse_args()
+    models = args.models.split(",")
+    if unknown := sorted(set(models) - set(MODELS)):
+        parser.error(f"unknown --models {unknown}; known: {', '.join(MODELS)}")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    horizon = make(args.task).episode_length
+    lines = [f"### MPPI goal steps per episode — {args.task}, CPU MuJoCo, {datetime.date.today()}, "
+             f"commit {git_commit()}", "", "| model | " + " | ".join(f"seed {s}" for s in seeds) + " | mean |",
+             "|---|" + "---|" * (len(seeds) + 1)]
+    for name in models:
+        steps = []
+        for seed in seeds:
+            result = mppi.plan_episode(args.task, seed, horizon, make_env=model_factory(name))
+            steps.append(int(result["goal_achieved"].sum()))
+            print(f"{name} seed {seed}: goal on {steps[-1]} of {horizon} steps ({result['seconds']:.0f} s)", flush=True)
+        lines.append(f"| {name} | " + " | ".join(map(str, steps)) + f" | {statistics.mean(steps):.1f} |")
+    finish_report(lines, args.out)
+
+
+if __name__ == "__main__":
+    main()
