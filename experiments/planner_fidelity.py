@@ -29,18 +29,21 @@ from mjx_irl.envs.reference import make_reference, use_model
 from report import finish_report, git_commit  # experiments/report.py
 
 
-def model_factory(name: str):
-    def make_env(task: str):
-        env = make_reference(task)
-        if name == "reference":
-            return env
-        if name == "reference-no-noslip":
-            env.model.opt.noslip_iterations = 0
-            return env
+def model_factory(name: str, task: str):
+    """``make_env`` for ``plan_episode``: the reference env of ``task`` simulating model ``name``. Our models are
+    built once and shared by the episodes (each reset writes the task's model fields anew)."""
+    model = None
+    if name.startswith("ours"):
         sim = {"ours": SimConfig(), "ours-elliptic": SimConfig(cone="elliptic")}[name]
         model = make(task, sim).mj_model
-        model.opt.iterations, model.opt.ls_iterations = env.model.opt.iterations, env.model.opt.ls_iterations
-        use_model(env, model)
+
+    def make_env(task: str):
+        env = make_reference(task)
+        if name == "reference-no-noslip":
+            env.model.opt.noslip_iterations = 0
+        elif model is not None:
+            model.opt.iterations, model.opt.ls_iterations = env.model.opt.iterations, env.model.opt.ls_iterations
+            use_model(env, model)
         return env
 
     return make_env
@@ -65,9 +68,9 @@ def main() -> None:
              f"commit {git_commit()}", "", "| model | " + " | ".join(f"seed {s}" for s in seeds) + " | mean |",
              "|---|" + "---|" * (len(seeds) + 1)]
     for name in models:
-        steps = []
+        steps, make_env = [], model_factory(name, args.task)
         for seed in seeds:
-            result = mppi.plan_episode(args.task, seed, horizon, make_env=model_factory(name))
+            result = mppi.plan_episode(args.task, seed, horizon, make_env=make_env)
             steps.append(int(result["goal_achieved"].sum()))
             print(f"{name} seed {seed}: goal on {steps[-1]} of {horizon} steps ({result['seconds']:.0f} s)", flush=True)
         lines.append(f"| {name} | " + " | ".join(map(str, steps)) + f" | {statistics.mean(steps):.1f} |")

@@ -87,9 +87,9 @@ def test_same_state_same_observation_reward_and_success(task):
         assert bool(goal) == ref_goal, f"{task} state {i}"
 
 
-@pytest.mark.parametrize("task", TASKS)
-def test_one_step_same_physics(task, record_property):
-    env, ref, _, one_step = _pair(task)
+def _one_step_diffs(task, env, one_step):
+    """Max |qpos difference| after one env step from each of the 20 reference states, ours against the reference."""
+    ref = _pair(task)[1]
     states, actions = _states(task)
     diffs = []
     for state, action in zip(states, actions):
@@ -98,6 +98,13 @@ def test_one_step_same_physics(task, record_property):
         ours = one_step(*_ours(env, state), jnp.asarray(action))
         diffs.append(float(np.max(np.abs(np.asarray(ours.data.qpos) - ref.data.qpos))))
         assert np.isfinite(v0_reward(task, ref, v1_reward))
+    return diffs
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_one_step_same_physics(task, record_property):
+    env, _, _, one_step = _pair(task)
+    diffs = _one_step_diffs(task, env, one_step)
     median, worst = float(np.median(diffs)), max(diffs)
     record_property(f"{task}_one_step_qpos_diff_median", median)
     record_property(f"{task}_one_step_qpos_diff_worst", worst)
@@ -117,14 +124,7 @@ def test_elliptic_cones_keep_hammer_one_step_physics():
     """
     env, one_step = _one_step_with("hammer", SimConfig(cone="elliptic"))
     assert env.mj_model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
-    ref = _pair("hammer")[1]
-    states, actions = _states("hammer")
-    diffs = []
-    for state, action in zip(states, actions):
-        set_state(ref, state)
-        ref.step(action)
-        ours = one_step(*_ours(env, state), jnp.asarray(action))
-        diffs.append(float(np.max(np.abs(np.asarray(ours.data.qpos) - ref.data.qpos))))
+    diffs = _one_step_diffs("hammer", env, one_step)
     print(f"hammer, elliptic cones: median {np.median(diffs):.2e}, worst {max(diffs):.2e}")
     assert np.median(diffs) < ONE_STEP_MEDIAN_BOUND
     assert max(diffs) < ONE_STEP_WORST_BOUND["hammer"]

@@ -49,7 +49,7 @@ def test_pen_cylinder_meets_the_phalanges_and_table_and_its_prism_twin_the_palm_
             assert m.pair_margin[i] == 0.0  # a mesh pair goes through MJX's convex path, which ignores margins
         elif "pen" in names:
             assert m.pair_margin[i] == pytest.approx(0.001)  # cylinders keep the shipped margins (0.5 mm each)
-    assert partner["pen"] == set(hand.FINGERTIPS + hand.MIDDLES + hand.PROXIMALS) | {hand.TABLE}
+    assert partner["pen"] == set(hand.PHALANGES) | {hand.TABLE}
     assert partner[PEN_PRISM] == set(hand.PALM)
     assert m.geom(PEN_PRISM).type == mujoco.mjtGeom.mjGEOM_MESH and m.geom("pen").type == mujoco.mjtGeom.mjGEOM_CYLINDER
     # the twin adds no mass: the pen body keeps the shipped mass and inertia

@@ -51,8 +51,7 @@ class PenEnv(hand.AdroitHandEnv):
         return {PEN_PRISM: "pen"}
 
     def _contact_pairs(self, sim: hand.SimConfig) -> list[tuple[str, str]]:
-        phalanges = hand.FINGERTIPS + hand.MIDDLES + hand.PROXIMALS
-        return (hand.pairs(phalanges, ("pen",)) + hand.pairs(hand.PALM, (PEN_PRISM,)) + [("pen", hand.TABLE)]
+        return (hand.pairs(hand.PHALANGES, ("pen",)) + hand.pairs(hand.PALM, (PEN_PRISM,)) + [("pen", hand.TABLE)]
                 + hand.WORLD_PAIRS)
 
     def sample_params(self, key: jax.Array) -> dict[str, jax.Array]:
