@@ -42,7 +42,11 @@ class PenEnv(hand.AdroitHandEnv):
         # failed with it, in the reference model too, and succeeded again with the cylinder (RESULTS.md, "pen").
         # A capsule loses the flat ends (findings: capsule pen -> expert 25 % vs 75 %).
         pen = spec.geom("pen")
-        spec.add_mesh(name="pen_prism", uservert=prism_vertices(pen.size[0], pen.size[1]).ravel().tolist())
+        mesh = spec.add_mesh(name="pen_prism", uservert=prism_vertices(pen.size[0], pen.size[1]).ravel().tolist())
+        # The shipped assets default every mesh to scale 0.001 (their STL files are in mm); these vertices are in
+        # metres. Until 2026-12-16 (evening) the twin inherited that scale and was 1000x too small: it touched
+        # nothing, so the pen fell through the palm (RESULTS.md, "pen").
+        mesh.scale = [1.0, 1.0, 1.0]
         spec.body("Object").add_geom(name=PEN_PRISM, type=mujoco.mjtGeom.mjGEOM_MESH, meshname="pen_prism",
                                      pos=pen.pos, quat=pen.quat, rgba=[0, 0, 0, 0], group=3)
         hand.keep_reference_inertia(spec, ref, "Object")  # the twin adds no mass
