@@ -12,8 +12,9 @@ code (reset, reward, success), while the physics comes from one of these models,
   the reference's solver iterations, since MJX's 4 Newton iterations converge like them (RESULTS.md);
 - ``ours-elliptic``: the same under ``SimConfig(cone="elliptic")``.
 
-A model on which the planner succeeds far less than on the reference is harder to manipulate than the task; that is
-how the pen prism stand-in was found (RESULTS.md, 2026-12-16). Reports the goal steps of each episode (the demos'
+A model on which the planner succeeds far less (or far more) than on the reference is harder (easier) to
+manipulate than the task; far more is how the pen's mis-scaled prism twin was found (RESULTS.md, 2026-12-16:
+the pen fell through the palm). Reports the goal steps of each episode (the demos'
 success needs 20 of 100 on pen) and the mean. Episodes take 20-100 s each on this project's 2 CPU cores.
 """
 

@@ -28,7 +28,8 @@ NUM_RANDOM_STATES = 15  # 20 states per task in all
 ONE_STEP_MEDIAN_BOUND = 2e-3  # rad or m, median over the 20 states
 ONE_STEP_CLOSE = 1e-2  # all states but at most one agree within this
 # Pen since 2026-12-16 (the cylinder kept, a prism twin only against the palm boxes): median 1.4e-5, worst 2.3e-3;
-# the all-prism pen before had 4.2e-4 and 1.1e-2, which this bound rejects.
+# the all-prism pen before had 4.2e-4 and 1.1e-2, which this bound rejects (that prism, like the twin until its
+# scale fix, was 1000x too small: a pen that collided with nothing; these 20 states do not touch the palm).
 ONE_STEP_WORST_BOUND = {"hammer": 1e-2, "door": 6e-2, "pen": 5e-3, "relocate": 1.0}
 
 
@@ -128,6 +129,32 @@ def test_elliptic_cones_keep_hammer_one_step_physics():
     print(f"hammer, elliptic cones: median {np.median(diffs):.2e}, worst {max(diffs):.2e}")
     assert np.median(diffs) < ONE_STEP_MEDIAN_BOUND
     assert max(diffs) < ONE_STEP_WORST_BOUND["hammer"]
+
+
+def test_pen_rests_on_the_palm_where_the_reference_pen_rests():
+    """Left alone (zero action, 60 steps = 0.6 s), the pen settles on the palm as in the reference.
+
+    The palm holds it only through the prism twin (MJX has no cylinder-box collision). Until 2026-12-16 the twin
+    inherited the shipped assets' mesh scale of 0.001 and touched nothing: the pen fell through the palm (in MJX at
+    0.2053 m after 0.6 s and still falling; in CPU MuJoCo down to the table, 0.063), which this catches. The pen does not come fully to rest: it
+    slides slowly on the little finger's metacarpal box in both. Measured (CPU, 2026-12-16) at 0.6 s: reference
+    0.2348 m, our model in CPU MuJoCo 0.2340 (the palm pairs' 1 mm margin, which MJX's convex path drops), in MJX
+    0.2309, settled 4 mm further along the box; at 1.5 s 0.2329 / 0.2318 / 0.2295. Hence 1 cm, not less.
+    """
+    env, ref, _, one_step = _pair("pen")
+    ref.reset(seed=3)
+    state = ref.get_env_state()
+    qpos, qvel, params = _ours(env, state)
+    action = np.zeros(env.action_size, np.float32)
+    for _ in range(60):
+        ref.step(action)
+        ours = one_step(qpos, qvel, params, jnp.asarray(action))
+        qpos, qvel = ours.data.qpos, ours.data.qvel
+    pen_body = env.mj_model.body("Object").id
+    ref_height, height = float(ref.data.xpos[pen_body][2]), float(ours.data.xpos[pen_body][2])
+    print(f"pen height after 0.6 s at rest: ours {height:.4f} m, reference {ref_height:.4f} m")
+    assert ref_height > 0.2  # on the palm (the table top is at 0)
+    assert abs(height - ref_height) < 1e-2
 
 
 @pytest.mark.parametrize("task", TASKS)

@@ -52,6 +52,10 @@ def test_pen_cylinder_meets_the_phalanges_and_table_and_its_prism_twin_the_palm_
     assert partner["pen"] == set(hand.PHALANGES) | {hand.TABLE}
     assert partner[PEN_PRISM] == set(hand.PALM)
     assert m.geom(PEN_PRISM).type == mujoco.mjtGeom.mjGEOM_MESH and m.geom("pen").type == mujoco.mjtGeom.mjGEOM_CYLINDER
+    # the twin fills the cylinder's place: radius and half-length within the prism's 1.3 % circumradius excess
+    # (it had inherited the assets' mesh scale of 0.001 until 2026-12-16, and touched nothing)
+    radius, half_length = m.geom("pen").size[:2]
+    np.testing.assert_allclose(m.geom_aabb[m.geom(PEN_PRISM).id][3:], [radius, radius, half_length], rtol=0.02)
     # the twin adds no mass: the pen body keeps the shipped mass and inertia
     np.testing.assert_allclose(m.body("Object").mass, ref.body("Object").mass)
     np.testing.assert_allclose(m.body("Object").inertia, ref.body("Object").inertia)

@@ -36,11 +36,10 @@ class PenEnv(hand.AdroitHandEnv):
 
     def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> dict[str, str]:
         # The pen cylinder stays a cylinder against what MJX collides it with (the capsule phalanges, the table
-        # plane). Against the palm boxes, which MJX cannot collide with a cylinder, a collision twin stands in:
-        # a 16-sided prism mesh of equal cross-section and length in the cylinder's place. A prism for every pair
-        # (until 2026-12-16) made the pen much harder to turn in the hand: MPPI, which succeeds in the reference,
-        # failed with it, in the reference model too, and succeeded again with the cylinder (RESULTS.md, "pen").
-        # A capsule loses the flat ends (findings: capsule pen -> expert 25 % vs 75 %).
+        # plane; signed-distance collisions that keep the shipped margins). Against the palm boxes, which MJX
+        # cannot collide with a cylinder, a collision twin stands in: a 16-sided prism mesh of equal cross-section
+        # and length in the cylinder's place (a capsule would lose the flat ends; findings: capsule pen -> expert
+        # 25 % vs 75 %). The planner check (experiments/planner_fidelity.py) compares the result with the reference.
         pen = spec.geom("pen")
         mesh = spec.add_mesh(name="pen_prism", uservert=prism_vertices(pen.size[0], pen.size[1]).ravel().tolist())
         # The shipped assets default every mesh to scale 0.001 (their STL files are in mm); these vertices are in
