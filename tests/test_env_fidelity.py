@@ -27,9 +27,8 @@ NUM_RANDOM_STATES = 15  # 20 states per task in all
 # deep in the table: 4 Newton iterations do not converge there (0.69 rad; 8 or more iterations: 0.10 rad).
 ONE_STEP_MEDIAN_BOUND = 2e-3  # rad or m, median over the 20 states
 ONE_STEP_CLOSE = 1e-2  # all states but at most one agree within this
-# Pen since 2026-12-16 (the cylinder kept, a prism twin only against the palm boxes): median 1.4e-5, worst 2.3e-3;
-# the all-prism pen before had 4.2e-4 and 1.1e-2, which this bound rejects (that prism, like the twin until its
-# scale fix, was 1000x too small: a pen that collided with nothing; these 20 states do not touch the palm).
+# Pen (a 16-sided prism; its scale fixed on 2026-12-16): median 3.2e-4, worst 2.3e-3. The earlier prism, 1000x too
+# small, collided with nothing and had 4.2e-4 / 1.1e-2, which this bound rejects.
 ONE_STEP_WORST_BOUND = {"hammer": 1e-2, "door": 6e-2, "pen": 5e-3, "relocate": 1.0}
 
 
@@ -134,12 +133,12 @@ def test_elliptic_cones_keep_hammer_one_step_physics():
 def test_pen_rests_on_the_palm_where_the_reference_pen_rests():
     """Left alone (zero action, 60 steps = 0.6 s), the pen settles on the palm as in the reference.
 
-    The palm holds it only through the prism twin (MJX has no cylinder-box collision). Until 2026-12-16 the twin
-    inherited the shipped assets' mesh scale of 0.001 and touched nothing: the pen fell through the palm (in MJX at
-    0.2053 m after 0.6 s and still falling; in CPU MuJoCo down to the table, 0.063), which this catches. The pen does not come fully to rest: it
-    slides slowly on the little finger's metacarpal box in both. Measured (CPU, 2026-12-16) at 0.6 s: reference
-    0.2348 m, our model in CPU MuJoCo 0.2340 (the palm pairs' 1 mm margin, which MJX's convex path drops), in MJX
-    0.2309, settled 4 mm further along the box; at 1.5 s 0.2329 / 0.2318 / 0.2295. Hence 1 cm, not less.
+    The palm boxes hold it (through the prism: MJX has no cylinder-box collision). Until 2026-12-16 the prism
+    inherited the shipped assets' mesh scale of 0.001 and touched nothing: the pen fell through the hand (in MJX at
+    0.2053 m after 0.6 s and still falling), which this catches. The pen does not come fully to rest: it slides
+    slowly on the little finger's metacarpal box in both. Measured (CPU, 2026-12-16) at 0.6 s: reference 0.2348 m,
+    ours 0.2352; with the shipped cylinder kept against the fingers (MJX's signed-distance collisions) it slid
+    4 mm further along the box (0.2309). Hence 5 mm.
     """
     env, ref, _, one_step = _pair("pen")
     ref.reset(seed=3)
@@ -154,7 +153,7 @@ def test_pen_rests_on_the_palm_where_the_reference_pen_rests():
     ref_height, height = float(ref.data.xpos[pen_body][2]), float(ours.data.xpos[pen_body][2])
     print(f"pen height after 0.6 s at rest: ours {height:.4f} m, reference {ref_height:.4f} m")
     assert ref_height > 0.2  # on the palm (the table top is at 0)
-    assert abs(height - ref_height) < 1e-2
+    assert abs(height - ref_height) < 5e-3
 
 
 @pytest.mark.parametrize("task", TASKS)

@@ -29,33 +29,29 @@ def test_elliptic_cones_reach_the_model_with_the_self_collisions_as_near_frictio
         SimConfig(cone="round")
 
 
-def test_pen_cylinder_meets_the_phalanges_and_table_and_its_prism_twin_the_palm_boxes():
+def test_pen_is_a_prism_of_the_cylinder_s_size_against_the_hand_and_the_table():
     from mjx_irl.envs import hand
-    from mjx_irl.envs.pen import PEN_PRISM
 
     m = make("pen").mj_model
     ref = hand.reference_model("pen")
-    partner = {}
-    for i in range(m.npair):
-        names = {m.geom(m.pair_geom1[i]).name, m.geom(m.pair_geom2[i]).name}
-        for mine in ({"pen", PEN_PRISM} & names):
-            partner.setdefault(mine, set()).update(names - {mine})
-        if PEN_PRISM in names:  # the twin's pairs carry the shipped pen geom's contact parameters
-            assert m.pair_dim[i] == ref.geom_condim[ref.geom("pen").id] == 4
-            # MuJoCo's rule for two geoms of equal priority: the larger friction of each kind
-            palm = ref.geom((names - {PEN_PRISM}).pop()).id
-            slide, spin, roll = np.maximum(ref.geom_friction[ref.geom("pen").id], ref.geom_friction[palm])
+    pen, shipped_pen = m.geom("pen").id, ref.geom("pen").id
+    assert m.geom_type[pen] == mujoco.mjtGeom.mjGEOM_MESH and ref.geom_type[shipped_pen] == mujoco.mjtGeom.mjGEOM_CYLINDER
+    # radius and half-length within the prism's 1.3 % circumradius excess (it had inherited the assets' mesh scale
+    # of 0.001 until 2026-12-16, and touched nothing)
+    radius, half_length = ref.geom_size[shipped_pen][:2]
+    np.testing.assert_allclose(m.geom_aabb[pen][3:], [radius, radius, half_length], rtol=0.02)
+    partners = set()
+    for i in np.flatnonzero((m.pair_geom1 == pen) | (m.pair_geom2 == pen)):
+        other = int(m.pair_geom2[i] if m.pair_geom1[i] == pen else m.pair_geom1[i])
+        partners.add(m.geom(other).name)
+        # the shipped pen's contact parameters; MuJoCo's rule for equal priority: the larger friction of each kind
+        assert m.pair_dim[i] == ref.geom_condim[shipped_pen] == 4
+        shipped_other = ref.geom(m.geom(other).name).id if m.geom(other).name != hand.TABLE else None
+        if shipped_other is not None:
+            slide, spin, roll = np.maximum(ref.geom_friction[shipped_pen], ref.geom_friction[shipped_other])
             np.testing.assert_allclose(m.pair_friction[i], [slide, slide, spin, roll, roll])
-            assert m.pair_margin[i] == 0.0  # a mesh pair goes through MJX's convex path, which ignores margins
-        elif "pen" in names:
-            assert m.pair_margin[i] == pytest.approx(0.001)  # cylinders keep the shipped margins (0.5 mm each)
-    assert partner["pen"] == set(hand.PHALANGES) | {hand.TABLE}
-    assert partner[PEN_PRISM] == set(hand.PALM)
-    assert m.geom(PEN_PRISM).type == mujoco.mjtGeom.mjGEOM_MESH and m.geom("pen").type == mujoco.mjtGeom.mjGEOM_CYLINDER
-    # the twin fills the cylinder's place: radius and half-length within the prism's 1.3 % circumradius excess
-    # (it had inherited the assets' mesh scale of 0.001 until 2026-12-16, and touched nothing)
-    radius, half_length = m.geom("pen").size[:2]
-    np.testing.assert_allclose(m.geom_aabb[m.geom(PEN_PRISM).id][3:], [radius, radius, half_length], rtol=0.02)
-    # the twin adds no mass: the pen body keeps the shipped mass and inertia
+        assert m.pair_margin[i] == 0.0  # a mesh pair goes through MJX's convex path, which ignores margins
+    assert partners == set(hand.HAND) | {hand.TABLE}
+    # the pen body keeps the shipped mass and inertia
     np.testing.assert_allclose(m.body("Object").mass, ref.body("Object").mass)
     np.testing.assert_allclose(m.body("Object").inertia, ref.body("Object").inertia)

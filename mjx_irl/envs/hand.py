@@ -176,9 +176,7 @@ def build_model(
     """Load the shipped model of ``task``, apply the common edits and ``edit_task(spec, ref)``, compile.
 
     ``edit_task`` names geoms it pairs and makes its geometry stand-ins; ``contact_pairs`` (geom names) are the
-    only collisions left. A stand-in that only some pairs use is a *collision twin*: a geom that ``edit_task``
-    adds to the body of the shipped geom it stands in for, returning ``{twin name: shipped geom name}``; its
-    pairs take the contact parameters of the shipped geom.
+    only collisions left.
     """
     ref = reference_model(task)
     spec = mujoco.MjSpec.from_file(str(asset_dir() / f"adroit_{task}.xml"))
@@ -186,11 +184,10 @@ def build_model(
     table.type = mujoco.mjtGeom.mjGEOM_PLANE
     table.pos = [0.0, 0.0, 0.0]  # shipped box: centre z = -0.025, half height 0.025, so its top is at z = 0
     table.size = [0.45, 0.45, 0.025]
-    twins = edit_task(spec, ref) or {}
+    edit_task(spec, ref)
 
     # Pair parameters come from the shipped geoms; pair geometry types from the edited ones.
     edited = spec.compile()
-    reference_id = _reference_geom_ids(ref, edited, twins)
     for g in spec.geoms:
         g.contype = 0
         g.conaffinity = 0
@@ -202,7 +199,7 @@ def build_model(
             p.friction = [SELF_COLLISION_FRICTION] * 2 + list(p.friction[2:])
     for n1, n2 in contact_pairs:
         e1, e2 = edited.geom(n1).id, edited.geom(n2).id
-        r1, r2 = reference_id[e1], reference_id[e2]
+        r1, r2 = _reference_geom_id(ref, edited, e1), _reference_geom_id(ref, edited, e2)
         params = _mixed_pair_params(ref, r1, r2)
         if not {int(edited.geom_type[e1]), int(edited.geom_type[e2])} <= _PRIMITIVES:
             params["margin"] = 0.0
@@ -222,21 +219,10 @@ def build_model(
     return model
 
 
-def _reference_geom_ids(ref: mujoco.MjModel, edited: mujoco.MjModel, twins: dict[str, str]) -> dict[int, int]:
-    """Edited geom id -> shipped geom id. Edits rename and retype geoms and add twins, never remove one, and bodies
-    are unchanged: a geom is the shipped geom of the same body and rank among that body's geoms (twins left out),
-    and a twin maps to the shipped geom it stands in for."""
-    twin_ids = {edited.geom(name).id for name in twins}
-    mapping = {}
-    for body in range(ref.nbody):
-        shipped = np.flatnonzero(ref.geom_bodyid == body)
-        kept = [g for g in np.flatnonzero(edited.geom_bodyid == body) if g not in twin_ids]
-        assert len(kept) == len(shipped), f"body {body}: the edits changed its geoms"
-        mapping.update({int(e): int(r) for e, r in zip(kept, shipped)})
-    for twin, base in twins.items():
-        assert edited.geom_bodyid[edited.geom(twin).id] == edited.geom_bodyid[edited.geom(base).id]
-        mapping[edited.geom(twin).id] = mapping[edited.geom(base).id]
-    return mapping
+def _reference_geom_id(ref: mujoco.MjModel, edited: mujoco.MjModel, geom_id: int) -> int:
+    """Edits only rename/retype geoms, so ids coincide; check that they still sit on the same body."""
+    assert ref.ngeom == edited.ngeom and ref.geom_bodyid[geom_id] == edited.geom_bodyid[geom_id]
+    return geom_id
 
 
 def pairs(group_a: Iterable[str], group_b: Iterable[str]) -> list[tuple[str, str]]:
@@ -275,8 +261,7 @@ class AdroitHandEnv:
         self._widest_margin = float(np.max(self.mj_model.pair_margin, initial=0.0))  # MJX: includemargin = margin
 
     # --- task hooks -------------------------------------------------------------------------------------------
-    def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> dict[str, str] | None:
-        """The task's geometry edits; returns its collision twins, if any (see ``build_model``)."""
+    def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:
         raise NotImplementedError
 
     def _contact_pairs(self, sim: SimConfig) -> list[tuple[str, str]]:

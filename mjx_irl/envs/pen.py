@@ -13,7 +13,6 @@ from mjx_irl.envs.rotations import euler2quat
 
 TARGET_EULER_RANGE = (-1.0, 1.0)  # reference reset_model: target Euler x, y ~ U(-1, 1), z = 0
 PRISM_SIDES = 16
-PEN_PRISM = "pen_prism"  # the pen's collision twin against the palm boxes
 
 
 def prism_vertices(radius: float, half_length: float, sides: int = PRISM_SIDES) -> np.ndarray:
@@ -34,28 +33,27 @@ class PenEnv(hand.AdroitHandEnv):
     # orientation (33-35), target orientation (36-38), position error (39-41), orientation error (42-44).
     task_feature_indices = tuple(range(24, 45))
 
-    def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> dict[str, str]:
-        # The pen cylinder stays a cylinder against what MJX collides it with (the capsule phalanges, the table
-        # plane; signed-distance collisions that keep the shipped margins). Against the palm boxes, which MJX
-        # cannot collide with a cylinder, a collision twin stands in: a 16-sided prism mesh of equal cross-section
-        # and length in the cylinder's place (a capsule would lose the flat ends; findings: capsule pen -> expert
-        # 25 % vs 75 %). The planner check (experiments/planner_fidelity.py) compares the result with the reference.
+    def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:
+        # Pen: cylinder -> 16-sided prism mesh of equal cross-section and length. MJX has no cylinder-box collision
+        # (the palm boxes); the prism keeps the flat ends a capsule would lose (findings: capsule pen -> expert
+        # 25 % vs 75 %). Checked by planning (experiments/planner_fidelity.py, RESULTS.md "pen"): MPPI reaches the
+        # goal on 32.2 of 100 steps on average here against the reference's 30.5, seed by seed within 7 steps;
+        # keeping the cylinder against the fingers and the table (MJX: signed-distance collisions), with the prism
+        # only against the palm, gave 44.3 and missed seed 4 by 59 steps.
         pen = spec.geom("pen")
         mesh = spec.add_mesh(name="pen_prism", uservert=prism_vertices(pen.size[0], pen.size[1]).ravel().tolist())
         # The shipped assets default every mesh to scale 0.001 (their STL files are in mm); these vertices are in
-        # metres. Until 2026-12-16 (evening) the twin inherited that scale and was 1000x too small: it touched
-        # nothing, so the pen fell through the palm (RESULTS.md, "pen").
+        # metres. Until 2026-12-16 the prism inherited that scale: 1000x too small, it touched nothing, and the pen
+        # fell through the hand (RESULTS.md, "pen").
         mesh.scale = [1.0, 1.0, 1.0]
-        spec.body("Object").add_geom(name=PEN_PRISM, type=mujoco.mjtGeom.mjGEOM_MESH, meshname="pen_prism",
-                                     pos=pen.pos, quat=pen.quat, rgba=[0, 0, 0, 0], group=3)
-        hand.keep_reference_inertia(spec, ref, "Object")  # the twin adds no mass
+        pen.type = mujoco.mjtGeom.mjGEOM_MESH
+        pen.meshname = "pen_prism"
+        hand.keep_reference_inertia(spec, ref, "Object")
         # The target is a goal marker; as shipped it is collidable (nothing in the task touches it). It gets no
         # contact pairs.
-        return {PEN_PRISM: "pen"}
 
     def _contact_pairs(self, sim: hand.SimConfig) -> list[tuple[str, str]]:
-        return (hand.pairs(hand.PHALANGES, ("pen",)) + hand.pairs(hand.PALM, (PEN_PRISM,)) + [("pen", hand.TABLE)]
-                + hand.WORLD_PAIRS)
+        return hand.pairs(hand.HAND, ("pen",)) + [("pen", hand.TABLE)] + hand.WORLD_PAIRS
 
     def sample_params(self, key: jax.Array) -> dict[str, jax.Array]:
         lo, hi = TARGET_EULER_RANGE
