@@ -57,8 +57,7 @@ MIDDLES = ("C_ffmiddle", "C_mfmiddle", "C_rfmiddle", "C_lfmiddle", "C_thmiddle")
 PROXIMALS = ("C_ffproximal", "C_mfproximal", "C_rfproximal", "C_lfproximal", "C_thproximal")
 PALM = ("C_palm0", "C_palm1", "C_lfmetacarpal")
 ARM = ("C_forearm1", "C_wrist")
-PHALANGES = FINGERTIPS + MIDDLES + PROXIMALS  # capsules
-HAND = PHALANGES + PALM
+HAND = FINGERTIPS + MIDDLES + PROXIMALS + PALM
 TABLE = "table_top"  # the table geom is unnamed as shipped; build_model names it
 # Every hand geom against the table top (planes are the cheapest pairs). Findings: door and relocate change without
 # hand-table contacts; the one-step parity test found middle phalanges on the table in relocate.
