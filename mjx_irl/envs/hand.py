@@ -187,6 +187,9 @@ def build_model(
 
     # Pair parameters come from the shipped geoms; pair geometry types from the edited ones.
     edited = spec.compile()
+    # Edits only rename and retype geoms, so an edited geom's id is its shipped geom's id.
+    assert ref.ngeom == edited.ngeom and np.array_equal(ref.geom_bodyid, edited.geom_bodyid), \
+        "the task's edits added, removed or moved geoms"
     for g in spec.geoms:
         g.contype = 0
         g.conaffinity = 0
@@ -198,8 +201,7 @@ def build_model(
             p.friction = [SELF_COLLISION_FRICTION] * 2 + list(p.friction[2:])
     for n1, n2 in contact_pairs:
         e1, e2 = edited.geom(n1).id, edited.geom(n2).id
-        r1, r2 = _reference_geom_id(ref, edited, e1), _reference_geom_id(ref, edited, e2)
-        params = _mixed_pair_params(ref, r1, r2)
+        params = _mixed_pair_params(ref, e1, e2)
         if not {int(edited.geom_type[e1]), int(edited.geom_type[e2])} <= _PRIMITIVES:
             params["margin"] = 0.0
         spec.add_pair(geomname1=n1, geomname2=n2, **params)
@@ -216,12 +218,6 @@ def build_model(
     model = spec.compile()
     set_reference_actuation(model)
     return model
-
-
-def _reference_geom_id(ref: mujoco.MjModel, edited: mujoco.MjModel, geom_id: int) -> int:
-    """Edits only rename/retype geoms, so ids coincide; check that they still sit on the same body."""
-    assert ref.ngeom == edited.ngeom and ref.geom_bodyid[geom_id] == edited.geom_bodyid[geom_id]
-    return geom_id
 
 
 def pairs(group_a: Iterable[str], group_b: Iterable[str]) -> list[tuple[str, str]]:
