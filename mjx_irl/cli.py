@@ -55,6 +55,40 @@ def enable_compilation_cache() -> str:
     return folder
 
 
+# jaxlib 0.10.2 on a CPU splits a batch of more than ~70 Cholesky factorizations over XLA's CPU thread pool
+# and waits for the parts on that same pool: with 2 threads both wait and the run hangs at 0 % CPU
+# (experiments/RESULTS.md, "batched Cholesky deadlock"). 64 envs were measured to run.
+CPU_DEADLOCK_MIN_ENVS = 65
+
+
+def gpu_plugin_installed() -> bool:
+    """Whether a JAX CUDA or ROCm plugin is importable, found without starting any JAX backend."""
+    import importlib.util
+
+    return any(importlib.util.find_spec(name) is not None
+               for name in ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin"))
+
+
+def avoid_cpu_cholesky_deadlock(num_envs: int, environ: dict[str, str] | None = None,
+                                gpu_plugin: bool | None = None) -> bool:
+    """Before JAX starts its CPU backend: give XLA's CPU pool one thread (``PJRT_NPROC=1``), which cannot deadlock,
+    when the run will be on the CPU (``JAX_PLATFORMS=cpu``, or no GPU plugin installed) with at least
+    ``CPU_DEADLOCK_MIN_ENVS`` envs batched together and the user has not set ``PJRT_NPROC``. Returns whether
+    it set it (the caller says so). ``environ`` and ``gpu_plugin`` default to ``os.environ`` and
+    ``gpu_plugin_installed()``.
+    """
+    import os
+
+    environ = os.environ if environ is None else environ
+    platforms = environ.get("JAX_PLATFORMS", "")
+    on_cpu = platforms.strip().lower() == "cpu" or (
+        not platforms and not (gpu_plugin_installed() if gpu_plugin is None else gpu_plugin))
+    if not on_cpu or num_envs < CPU_DEADLOCK_MIN_ENVS or "PJRT_NPROC" in environ:
+        return False
+    environ["PJRT_NPROC"] = "1"
+    return True
+
+
 class UsageError(argparse.ArgumentTypeError):
     """The user asked for something that cannot be done; reported as one line, exit status 2.
 

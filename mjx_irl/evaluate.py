@@ -266,10 +266,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", help="also write the result as JSON to this file")
     parser.add_argument("--video", help="also render one MJX episode to this file (.mp4, .gif; see above)")
     args = parser.parse_args(argv)
-    from mjx_irl.cli import enable_compilation_cache
+    from mjx_irl.cli import avoid_cpu_cholesky_deadlock, enable_compilation_cache
     from mjx_irl.export import ExportError
 
     enable_compilation_cache()  # before the first compilation
+    if args.backend == "mjx" and avoid_cpu_cholesky_deadlock(args.episodes):  # one batch of that many envs
+        print(f"CPU: XLA's CPU pool gets one thread (PJRT_NPROC=1) for {args.episodes} envs in one batch, as "
+              "jaxlib 0.10.2 deadlocks two on batched Cholesky factorizations (README, known problem)")
 
     try:
         _policy_path(args.policy)

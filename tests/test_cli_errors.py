@@ -317,3 +317,44 @@ def test_compilation_cache_folder_follows_the_environment(tmp_path):
                          env={**env, "MJX_IRL_JAX_CACHE": str(ours), "JAX_COMPILATION_CACHE_DIR": str(theirs)},
                          capture_output=True, text=True, check=True).stdout.split()[-1]
     assert out == str(theirs)
+
+
+def test_avoid_cpu_cholesky_deadlock_sets_one_thread_only_for_big_cpu_batches():
+    env = {"JAX_PLATFORMS": "cpu"}
+    assert cli.avoid_cpu_cholesky_deadlock(cli.CPU_DEADLOCK_MIN_ENVS, env) and env["PJRT_NPROC"] == "1"
+    env = {"JAX_PLATFORMS": "cpu"}
+    assert not cli.avoid_cpu_cholesky_deadlock(cli.CPU_DEADLOCK_MIN_ENVS - 1, env) and "PJRT_NPROC" not in env
+    env = {"JAX_PLATFORMS": "cpu", "PJRT_NPROC": "2"}  # the user's choice stands
+    assert not cli.avoid_cpu_cholesky_deadlock(500, env) and env["PJRT_NPROC"] == "2"
+    env = {}  # a GPU machine: not the CPU's problem
+    assert not cli.avoid_cpu_cholesky_deadlock(500, env, gpu_plugin=True) and "PJRT_NPROC" not in env
+    assert cli.avoid_cpu_cholesky_deadlock(500, env, gpu_plugin=False) and env["PJRT_NPROC"] == "1"
+    env = {"JAX_PLATFORMS": "cuda"}
+    assert not cli.avoid_cpu_cholesky_deadlock(500, env, gpu_plugin=False)
+
+
+# The reproduction of experiments/RESULTS.md ("batched Cholesky deadlock"): 4 independent batched Cholesky
+# factorizations of f32[200, 30, 30] in one program, 300 times; on 2 cores with jaxlib 0.10.2's two-thread CPU
+# pool it hangs within 30 s. A watchdog thread turns a hang into exit status 3.
+_CHOLESKY_BATCH_PROGRAM = """
+import os, sys, threading, time
+from mjx_irl import cli
+assert cli.avoid_cpu_cholesky_deadlock(200), "the guard did not apply"
+import jax, jax.numpy as jnp
+threading.Thread(target=lambda: (time.sleep(60), print("HANG", flush=True), os._exit(3)), daemon=True).start()
+a = jax.random.normal(jax.random.PRNGKey(0), (200, 30, 30))
+a = a @ jnp.swapaxes(a, 1, 2) + 30 * jnp.eye(30)
+f = jax.jit(lambda x: [jnp.linalg.cholesky(x * (1.0 + i)) for i in range(4)]).lower(a).compile()
+for _ in range(300):
+    jax.block_until_ready(f(a))
+print("OK", os.environ["PJRT_NPROC"], flush=True)
+os._exit(0)
+"""
+
+
+def test_the_guard_keeps_a_big_batched_cholesky_from_deadlocking_the_cpu_pool():
+    env = {key: value for key, value in os.environ.items() if key != "PJRT_NPROC"}
+    env["JAX_PLATFORMS"] = "cpu"
+    done = subprocess.run([sys.executable, "-c", _CHOLESKY_BATCH_PROGRAM], env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0 and done.stdout.split() == ["OK", "1"], done.stdout + done.stderr[-2000:]
