@@ -70,12 +70,12 @@ def gpu_plugin_installed() -> bool:
 
 
 def avoid_cpu_cholesky_deadlock(num_envs: int, environ: dict[str, str] | None = None,
-                                gpu_plugin: bool | None = None) -> bool:
+                                gpu_plugin: bool | None = None) -> str | None:
     """Before JAX starts its CPU backend: give XLA's CPU pool one thread (``PJRT_NPROC=1``), which cannot deadlock,
     when the run will be on the CPU (``JAX_PLATFORMS=cpu``, or no GPU plugin installed) with at least
-    ``CPU_DEADLOCK_MIN_ENVS`` envs batched together and the user has not set ``PJRT_NPROC``. Returns whether
-    it set it (the caller says so). ``environ`` and ``gpu_plugin`` default to ``os.environ`` and
-    ``gpu_plugin_installed()``.
+    ``CPU_DEADLOCK_MIN_ENVS`` envs batched together and the user has not set ``PJRT_NPROC``. Returns the line
+    for the caller to print when it set it, else None. ``environ`` and ``gpu_plugin`` default to ``os.environ``
+    and ``gpu_plugin_installed()``.
     """
     import os
 
@@ -84,9 +84,10 @@ def avoid_cpu_cholesky_deadlock(num_envs: int, environ: dict[str, str] | None = 
     on_cpu = platforms.strip().lower() == "cpu" or (
         not platforms and not (gpu_plugin_installed() if gpu_plugin is None else gpu_plugin))
     if not on_cpu or num_envs < CPU_DEADLOCK_MIN_ENVS or "PJRT_NPROC" in environ:
-        return False
+        return None
     environ["PJRT_NPROC"] = "1"
-    return True
+    return (f"CPU with {num_envs} envs in one batch: XLA's CPU pool gets one thread (PJRT_NPROC=1), as jaxlib "
+            "0.10.2 deadlocks two on batched Cholesky factorizations (README, known problem)")
 
 
 class UsageError(argparse.ArgumentTypeError):

@@ -270,9 +270,8 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_irl.export import ExportError
 
     enable_compilation_cache()  # before the first compilation
-    if args.backend == "mjx" and avoid_cpu_cholesky_deadlock(args.episodes):  # one batch of that many envs
-        print(f"CPU: XLA's CPU pool gets one thread (PJRT_NPROC=1) for {args.episodes} envs in one batch, as "
-              "jaxlib 0.10.2 deadlocks two on batched Cholesky factorizations (README, known problem)")
+    if args.backend == "mjx" and (note := avoid_cpu_cholesky_deadlock(args.episodes)):  # one batch of episodes
+        print(note)
 
     try:
         _policy_path(args.policy)

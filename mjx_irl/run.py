@@ -763,15 +763,10 @@ def _saved_run(args: argparse.Namespace) -> tuple[RunOptions, dict[str, Any]] | 
 
 
 def _requested_env_batch(args: argparse.Namespace, saved: RunOptions | None) -> int:
-    """Envs the run will batch together on one device (members x envs), from the flags or the saved run, before
-    any JAX backend starts; without --num-envs a new run on the CPU gets the cpu-smoke preset's unless
-    --preset says otherwise."""
-    if saved is not None:
-        return len(members_of(saved)) * saved.num_envs
-    preset = presets.PRESETS[args.preset or presets.CPU_SMOKE.name]
-    num_envs = args.num_envs if args.num_envs is not None else preset.num_trajectories
-    seeds = args.seeds if args.seeds is not None else (0,)
-    return len(seeds) * len(cli.sweep_grid(tuple(args.sweep or ()))) * num_envs
+    """Envs a CPU run would batch together (members x envs), before any JAX backend starts: the options as
+    ``resolve_options`` resolves them on a CPU (only there does the count matter)."""
+    options = resolve_options(args, saved, "cpu")
+    return len(members_of(options)) * options.num_envs
 
 
 def _default_out(options: RunOptions) -> Path:
@@ -811,10 +806,8 @@ def prepare(args: argparse.Namespace) -> Prepared:
     started = time.perf_counter()
     saved_run = _saved_run(args)
     saved_options, saved_json = saved_run if saved_run is not None else (None, None)
-    batched_envs = _requested_env_batch(args, saved_options)
-    if cli.avoid_cpu_cholesky_deadlock(batched_envs):
-        print(f"CPU run with {batched_envs} envs batched: XLA's CPU pool gets one thread (PJRT_NPROC=1), as jaxlib "
-              "0.10.2 deadlocks two on batched Cholesky factorizations (README, known problem)", flush=True)
+    if note := cli.avoid_cpu_cholesky_deadlock(_requested_env_batch(args, saved_options)):
+        print(note, flush=True)
     backend = jax.default_backend()
     options = resolve_options(args, saved_options, backend)
     demo_set = load_demo_set(options)

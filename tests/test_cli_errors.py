@@ -321,7 +321,8 @@ def test_compilation_cache_folder_follows_the_environment(tmp_path):
 
 def test_avoid_cpu_cholesky_deadlock_sets_one_thread_only_for_big_cpu_batches():
     env = {"JAX_PLATFORMS": "cpu"}
-    assert cli.avoid_cpu_cholesky_deadlock(cli.CPU_DEADLOCK_MIN_ENVS, env) and env["PJRT_NPROC"] == "1"
+    note = cli.avoid_cpu_cholesky_deadlock(cli.CPU_DEADLOCK_MIN_ENVS, env)
+    assert env["PJRT_NPROC"] == "1" and "PJRT_NPROC=1" in note and f"{cli.CPU_DEADLOCK_MIN_ENVS} envs" in note
     env = {"JAX_PLATFORMS": "cpu"}
     assert not cli.avoid_cpu_cholesky_deadlock(cli.CPU_DEADLOCK_MIN_ENVS - 1, env) and "PJRT_NPROC" not in env
     env = {"JAX_PLATFORMS": "cpu", "PJRT_NPROC": "2"}  # the user's choice stands
