@@ -16,6 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
+from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.evaluate import evaluate_mjx, evaluate_reference
 
 
@@ -37,6 +38,8 @@ def main() -> None:
             options[name] = float(value)
         except ValueError:
             parser.error(f"--reference-option {item!r}: expected NAME=NUMBER")
+    if "mjx" in args.backends.split(",") and (note := avoid_cpu_cholesky_deadlock(args.episodes)):  # one batch
+        print(note, flush=True)
     results = []
     for backend in args.backends.split(","):
         if backend == "mujoco":

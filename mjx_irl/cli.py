@@ -55,10 +55,13 @@ def enable_compilation_cache() -> str:
     return folder
 
 
-# jaxlib 0.10.2 on a CPU splits a batch of more than ~70 Cholesky factorizations over XLA's CPU thread pool
-# and waits for the parts on that same pool: with 2 threads both wait and the run hangs at 0 % CPU
-# (experiments/RESULTS.md, "batched Cholesky deadlock"). 64 envs were measured to run.
-CPU_DEADLOCK_MIN_ENVS = 65
+# jaxlib 0.10.2 on a CPU splits a batch of Cholesky factorizations f32[B, n, n] over XLA's CPU thread pool once
+# it holds more than 2^16 numbers (B n^2 > 65536: onsets measured at n = 24, 30, 36 between B = 108-120, 71-73,
+# 50-52) and waits for the parts on that same pool: with 2 threads both wait and the run hangs at 0 % CPU
+# (experiments/RESULTS.md, "batched Cholesky deadlock"). MJX factorizes nv x nv matrices; relocate's nv = 36
+# puts its onset at 50 envs (a 50-episode relocate evaluation hung, 2026-12-17), hence 32, with a margin
+# that tests/test_cli_errors.py checks against every task's nv.
+CPU_DEADLOCK_MIN_ENVS = 32
 
 
 def gpu_plugin_installed() -> bool:

@@ -32,6 +32,8 @@ CLI::
     python -m mjx_irl.demos info FILE [--task TASK]
     python -m mjx_irl.demos generate --task hammer --num 25 --out FILE --policy POLICY_NPZ
     python -m mjx_irl.demos plan --task relocate --num 25 --out FILE [--workers 2]   (MPPI: mjx_irl/mppi.py; pen too)
+    python -m mjx_irl.demos plan --task relocate --planner scripted --num 25 --out FILE   (mjx_irl/scripted.py)
+    python -m mjx_irl.demos distill --task relocate --out POLICY_NPZ   (DAgger of the scripted controller)
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ from flax import struct
 
 import mjx_irl
 from mjx_irl.rl import policy
+from mjx_irl.rl.dagger import DAggerConfig, dagger
 from mjx_irl.rl.rollout import success_min_steps as success_min_goal_steps  # the mj_envs rule, one place
 
 FORMAT_VERSION = 1
@@ -713,17 +716,38 @@ def _build_parser() -> argparse.ArgumentParser:
                           help="episodes rolled out in parallel (default min(NUM, 64))")
     generate.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     plan = commands.add_parser(
-        "plan", help="plan episodes with MPPI in the reference env and save the successful ones",
-        description="For tasks without an expert policy: run MPPI (mjx_irl/mppi.py) in the Gymnasium-Robotics "
-                    "reference env from reset(seed=SEED), reset(seed=SEED+1), ... and save the first NUM "
-                    "successful episodes (per episode and worker: about a minute for relocate, 20 s for pen).")
+        "plan", help="plan episodes with MPPI or a scripted controller in the reference env and save the "
+                     "successful ones",
+        description="For tasks without an expert policy: run MPPI (mjx_irl/mppi.py) or the scripted controller "
+                    "(mjx_irl/scripted.py, relocate) in the Gymnasium-Robotics reference env from "
+                    "reset(seed=SEED), reset(seed=SEED+1), ... and save the first NUM successful episodes (per "
+                    "episode and worker: MPPI about a minute for relocate, 20 s for pen; scripted about a second).")
     plan.add_argument("--task", required=True, choices=("pen", "relocate"), help="Adroit task with a planner (mjx_irl/mppi.py)")
+    plan.add_argument("--planner", choices=("mppi", "scripted"), default="mppi",
+                      help="mppi (default; pen and relocate) or scripted (relocate's reach-grasp-carry controller)")
     plan.add_argument("--num", required=True, type=int, help="number of successful trajectories to keep")
     plan.add_argument("--out", required=True, type=Path, help="output npz path")
     plan.add_argument("--seed", type=int, default=0, help="reset seed of the first episode (default 0)")
     plan.add_argument("--max-episodes", type=int, default=None, help="give up after this many (default 2 * NUM)")
     plan.add_argument("--workers", type=int, default=1, help="episodes planned in parallel processes (default 1)")
     plan.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    defaults = DAggerConfig()
+    distill = commands.add_parser(
+        "distill", help="distil the scripted controller into a 2x32 DAPG-layout policy with DAgger",
+        description="DAgger (mjx_irl/rl/dagger.py) in the reference env: behaviour cloning on the scripted "
+                    "controller's episodes, then rounds of learner episodes labelled with the controller's "
+                    "actions. Writes the policy (DAPG-layout npz, for `generate --policy`) and OUT with suffix "
+                    ".json, the per-round history. Relocate: ~1 min per round on 2 shared cores.")
+    distill.add_argument("--task", required=True, choices=("relocate",), help="a task with a scripted controller")
+    distill.add_argument("--out", required=True, type=Path, help="output policy npz path")
+    distill.add_argument("--rounds", type=int, default=defaults.rounds,
+                         help=f"aggregation rounds (default {defaults.rounds}, RESULTS.md)")
+    distill.add_argument("--episodes-per-round", type=int, default=defaults.episodes_per_round,
+                         help=f"learner episodes labelled per round (default {defaults.episodes_per_round})")
+    distill.add_argument("--epochs", type=int, default=defaults.bc_epochs,
+                         help=f"behaviour cloning epochs per round (default {defaults.bc_epochs})")
+    distill.add_argument("--seed", type=int, default=defaults.seed, help=f"seed (default {defaults.seed})")
+    distill.add_argument("--overwrite", action="store_true", help="replace OUT (and its .json) if they exist")
     return parser
 
 
@@ -747,6 +771,10 @@ def _generate_command(args: argparse.Namespace) -> DemoSet:
         raise DemoError("--max-episodes must be >= --num and --batch-size >= 1")
     if args.out.exists() and not args.overwrite:
         raise DemoError(f"{args.out}: file exists (pass --overwrite to replace it)")
+    from mjx_irl.cli import avoid_cpu_cholesky_deadlock  # before anything starts JAX's backend
+
+    if note := avoid_cpu_cholesky_deadlock(batch_size):
+        print(note, flush=True)
     _check_file(args.policy)
     try:
         params = policy.load_policy_npz(args.policy)
@@ -781,12 +809,26 @@ def _plan_command(args: argparse.Namespace) -> DemoSet:
         raise DemoError(f"{args.out}: file exists (pass --overwrite to replace it)")
     if not args.out.parent.is_dir():
         raise DemoError(f"{args.out}: folder {args.out.parent} does not exist")
+    if args.planner == "scripted":
+        from mjx_irl import scripted
+
+        if args.task not in scripted.CONTROLLERS:
+            raise DemoError(f"no scripted controller for task {args.task!r}; scripted tasks: "
+                            f"{', '.join(scripted.CONTROLLERS)}")
+        controller = scripted.CONTROLLERS[args.task]
+        planner_metadata = {"config": dataclasses.asdict(controller.default_config)}
+        source, action = "scripted_controller_reference_env", "scripted controller (mjx_irl/scripted.py), in [-1, 1]"
+    else:
+        controller = mppi.PLANNERS[args.task]
+        planner_metadata = {"config": dataclasses.asdict(controller.default_config),
+                            "cost": dataclasses.asdict(controller.default_cost), "noise_seed": "1000 + reset seed"}
+        source, action = "mppi_planner_reference_env", "mppi plan[0], clipped to [-1, 1]"
     env = _make_env(args.task)
     horizon = env.episode_length
     min_goal_steps = success_min_goal_steps(args.task)
     seeds = range(args.seed, args.seed + max_episodes)
-    config = mppi.PLANNERS[args.task].default_config
-    plan = functools.partial(mppi.plan_episode, args.task, horizon=horizon, config=config)
+    plan = functools.partial(mppi.plan_episode, args.task, horizon=horizon, config=controller.default_config,
+                             controller=controller)
     kept, rolled = [], 0
     # spawn: the parent has JAX's threads running, which a forked child must not inherit.
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
@@ -812,16 +854,43 @@ def _plan_command(args: argparse.Namespace) -> DemoSet:
         observations=[e["observations"] for _, e in kept], actions=[e["actions"] for _, e in kept],
         rewards=[e["rewards"] for _, e in kept], goal_achieved=[e["goal_achieved"] for _, e in kept],
         reset_params=[env.from_reference_state(e["reset_state"])[2] for _, e in kept],
-        metadata={"task": args.task, "source": "mppi_planner_reference_env",
+        metadata={"task": args.task, "source": source,
                   "simulator": f"Gymnasium-Robotics {gymnasium_robotics.__version__} reference env, "
                                f"MuJoCo {mujoco.__version__}",
-                  "planner": {"config": dataclasses.asdict(config),
-                              "cost": dataclasses.asdict(mppi.PLANNERS[args.task].default_cost)},
-                  "episode_reset_seeds": [seed for seed, _ in kept], "noise_seed": "1000 + reset seed",
+                  "planner": {"name": args.planner, **planner_metadata},
+                  "episode_reset_seeds": [seed for seed, _ in kept],
                   "success_rate": len(kept) / rolled, "episodes_rolled_out": rolled, "horizon": horizon,
-                  "min_goal_steps": min_goal_steps, "action": "mppi plan[0], clipped to [-1, 1]"})
+                  "min_goal_steps": min_goal_steps, "action": action})
     save_demos(args.out, demos, overwrite=args.overwrite)
     return demos
+
+
+def _distill_command(args: argparse.Namespace) -> tuple[Path, dict]:
+    from mjx_irl import scripted
+    from mjx_irl.envs.reference import make_reference
+
+    if min(args.rounds, args.episodes_per_round, args.epochs) < 0 or args.epochs < 1:
+        raise DemoError("need --rounds >= 0, --episodes-per-round >= 0 and --epochs >= 1")
+    history_path = args.out.with_suffix(".json")
+    for path in (args.out, history_path):
+        if path.exists() and not args.overwrite:
+            raise DemoError(f"{path}: file exists (pass --overwrite to replace it)")
+    if not args.out.parent.is_dir():
+        raise DemoError(f"{args.out}: folder {args.out.parent} does not exist")
+    config = DAggerConfig(rounds=args.rounds, episodes_per_round=args.episodes_per_round, bc_epochs=args.epochs,
+                          seed=args.seed)
+    controller = scripted.CONTROLLERS[args.task]
+    horizon = _make_env(args.task).episode_length
+    params, history = dagger(make_reference(args.task), controller, horizon=horizon,
+                             min_goal_steps=success_min_goal_steps(args.task), config=config,
+                             log=lambda line: print(line, flush=True))
+    policy.save_policy_npz(params, args.out)
+    record = {"task": args.task, "expert": "scripted controller (mjx_irl/scripted.py)",
+              "expert_config": dataclasses.asdict(controller.default_config), "dagger": dataclasses.asdict(config),
+              "policy": dataclasses.asdict(policy.PolicyConfig()), "package_version": mjx_irl.__version__,
+              "rounds": history}
+    history_path.write_text(json.dumps(record, indent=1) + "\n")
+    return history_path, history[-1]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -835,6 +904,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 demos = load_demos(args.file, task=args.task)
             print(f"file: {args.file}")
             print(summarize(demos))
+        elif args.command == "distill":
+            history_path, last = _distill_command(args)
+            print(f"wrote {args.out} and {history_path}: after {last['round']} rounds, success rate "
+                  f"{last['success_rate']:.3f} in the reference env")
         else:
             demos = _generate_command(args) if args.command == "generate" else _plan_command(args)
             print(f"wrote {args.out}: {demos.num_trajectories} trajectories, "

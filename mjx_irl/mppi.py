@@ -248,21 +248,25 @@ class PenPlanner(Planner):
 PLANNERS: dict[str, type[Planner]] = {"relocate": RelocatePlanner, "pen": PenPlanner}
 
 
-def plan_episode(task: str, seed: int, horizon: int, config: MPPIConfig | None = None,
+def plan_episode(task: str, seed: int, horizon: int, config: Any = None,
                  log: Callable[[str], None] | None = None,
-                 make_env: Callable[[str], Any] = make_reference) -> dict[str, Any]:
+                 make_env: Callable[[str], Any] = make_reference, controller: Callable[..., Any] | None = None
+                 ) -> dict[str, Any]:
     """One episode of ``horizon`` steps in the reference env from ``reset(seed=seed)``, actions from MPPI (its
-    noise seeded by ``1000 + seed``). Returns observations (T, obs) before each action, actions (T, A) as
+    noise seeded by ``1000 + seed``) or from ``controller(env, config, rng=...)``, any object with MPPI's
+    ``act()`` (``mjx_irl.scripted``). Returns observations (T, obs) before each action, actions (T, A) as
     executed, v0 rewards (T,), goal flags (T,) after each step, the reference's ``get_env_state()`` after the
     reset (our env's ``from_reference_state`` reads the reset parameters from it) and the wall seconds.
-    ``config`` None: the task planner's ``default_config``. ``make_env(task)`` makes the env (default: the
+    ``config`` None: the planner's ``default_config``. ``make_env(task)`` makes the env (default: the
     reference; ``experiments/planner_fidelity.py`` passes the reference env simulating other models)."""
-    if task not in PLANNERS:
-        raise ValueError(f"no MPPI planner for task {task!r}; planned tasks: {', '.join(PLANNERS)}")
+    if controller is None:
+        if task not in PLANNERS:
+            raise ValueError(f"no MPPI planner for task {task!r}; planned tasks: {', '.join(PLANNERS)}")
+        controller = PLANNERS[task]
     env = make_env(task)
     obs, _ = env.reset(seed=seed)
     reset_state = env.get_env_state()
-    planner = PLANNERS[task](env, config, rng=np.random.default_rng(1000 + seed))
+    planner = controller(env, config, rng=np.random.default_rng(1000 + seed))
     observations, actions, rewards, goals = [], [], [], []
     start = time.perf_counter()
     for t in range(horizon):

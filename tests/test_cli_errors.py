@@ -334,6 +334,16 @@ def test_avoid_cpu_cholesky_deadlock_sets_one_thread_only_for_big_cpu_batches():
     assert not cli.avoid_cpu_cholesky_deadlock(500, env, gpu_plugin=False)
 
 
+def test_the_guard_starts_well_below_the_cholesky_splitting_onset_of_every_task():
+    """jaxlib splits (and can deadlock) a batch of f32[B, nv, nv] factorizations once B nv^2 > 2^16 (onsets measured
+    at n = 24, 30, 36: cli.py); the guard must start below every task's onset, with room for the race."""
+    from mjx_irl.envs.hand import reference_model
+
+    for task in ("hammer", "door", "pen", "relocate"):
+        onset = 2**16 / reference_model(task).nv ** 2  # relocate (nv 36): 50.6
+        assert cli.CPU_DEADLOCK_MIN_ENVS <= 0.7 * onset, (task, onset)
+
+
 # The reproduction of experiments/RESULTS.md ("batched Cholesky deadlock"): 4 independent batched Cholesky
 # factorizations of f32[200, 30, 30] in one program, 300 times; on 2 cores with jaxlib 0.10.2's two-thread CPU
 # pool it hangs within 30 s. A watchdog thread turns a hang into exit status 3.

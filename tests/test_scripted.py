@@ -1,0 +1,125 @@
+"""The scripted relocate controller (``mjx_irl/scripted.py``) and its DAgger distillation (``mjx_irl/rl/dagger.py``),
+checked in the Gymnasium-Robotics reference env they run in."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_irl import demos, mppi
+from mjx_irl.envs.reference import make_reference
+from mjx_irl.rl.dagger import DAggerConfig, dagger, labelled_episode
+from mjx_irl.rl.rollout import success_min_steps
+from mjx_irl.scripted import NUM_ARM_JOINTS, RelocateController, RelocateScriptConfig
+
+
+@pytest.mark.parametrize("seed", [0, 8, 12])
+def test_the_controller_relocates_the_ball_in_the_reference_env(seed):
+    """Seeds 8 and 12 put the ball at the far edge of its range (y 0.28-0.29), where the arm's forward slide is
+    near its limit; they failed before joints at a limit dropped out of the least-squares step."""
+    episode = mppi.plan_episode("relocate", seed, 200, controller=RelocateController)
+    assert episode["goal_achieved"].sum() > success_min_steps("relocate"), episode["goal_achieved"].sum()
+    assert np.all(np.abs(episode["actions"]) <= 1.0)
+
+
+def test_with_no_gain_the_arm_controls_cancel_gravity_exactly():
+    """position, posture and damping gains 0 leave q* = q, so the arm's actuator force must be the bias force
+    alone (gravity): the servo model force = gain * ctrl + bias * q is read from the model, not assumed."""
+    env = make_reference("relocate")
+    env.reset(seed=3)
+    env.data.qpos[:NUM_ARM_JOINTS] = [0.05, 0.1, 0.2, 0.2, -0.1, 0.1, -0.2, 0.3]  # the hand off its limits
+    mujoco.mj_forward(env.model, env.data)
+    still = RelocateScriptConfig(position_gain=0.0, posture_gain=0.0, slide_damping=0.0)
+    action = RelocateController(env, still).act()
+    env.data.ctrl[:] = env.act_mean + action * env.act_rng
+    mujoco.mj_forward(env.model, env.data)
+    np.testing.assert_allclose(env.data.actuator_force[:NUM_ARM_JOINTS], env.data.qfrc_bias[:NUM_ARM_JOINTS],
+                               rtol=1e-9, atol=1e-9)
+    palm = env.data.site("S_grasp").xpos.copy()
+    for _ in range(20):
+        env.step(RelocateController(env, still).act())
+    assert np.linalg.norm(env.data.site("S_grasp").xpos - palm) < 0.01  # held, not sagging under its 48 N
+
+
+def test_the_arm_step_moves_the_palm_by_the_error_and_leaves_a_joint_at_its_limit_alone():
+    env = make_reference("relocate")
+    env.reset(seed=0)  # the hand rests on the vertical slide's (ARTy) lower limit, q = 0
+    controller = RelocateController(env)
+    jacobian = np.zeros((3, env.model.nv))
+    mujoco.mj_jacSite(env.model, env.data, jacobian, None, env.model.site("S_grasp").id)
+    for error in ([0.01, -0.005, 0.0], [0.0, 0.0, -0.01]):  # sideways; down, which ARTy cannot do
+        step = controller._arm_step(np.array(error))
+        np.testing.assert_allclose(jacobian[:, :NUM_ARM_JOINTS] @ step, error, atol=2e-4)
+    assert step[1] == 0.0 and abs(step[3]) > 0.01  # the down move is the arm's pitch (ARRx), not ARTy
+    up = controller._arm_step(np.array([0.0, 0.0, 0.01]))
+    assert up[1] > 0.005  # up, ARTy is free
+
+
+def test_labelled_episodes_execute_the_learner_and_label_with_the_controller():
+    """With the expert's share 0 the executed actions are the learner's (here zero), so the observations are a
+    zero-action rollout's, and each label is what a fresh controller returns at that state (it keeps no state
+    between steps)."""
+    env = make_reference("relocate")
+    zero = np.zeros(30, np.float32)
+    episode = labelled_episode(env, RelocateController, lambda obs: zero, 0.0, 7, 15, np.random.default_rng(0))
+    replay = make_reference("relocate")
+    obs, _ = replay.reset(seed=7)
+    for t in range(15):
+        np.testing.assert_array_equal(episode.observations[t], obs.astype(np.float32))
+        np.testing.assert_allclose(episode.expert_actions[t], RelocateController(replay).act(), atol=1e-6)
+        obs, *_ = replay.step(zero)
+    # with the expert's share 1 it is plan_episode's episode
+    expert = labelled_episode(env, RelocateController, None, 1.0, 7, 15, np.random.default_rng(0))
+    planned = mppi.plan_episode("relocate", 7, 15, controller=RelocateController)
+    np.testing.assert_array_equal(expert.observations, planned["observations"])
+    np.testing.assert_allclose(expert.expert_actions, planned["actions"], atol=1e-6)
+    np.testing.assert_array_equal(expert.goal_achieved, planned["goal_achieved"])
+
+
+def test_dagger_aggregates_one_round_of_learner_episodes():
+    config = DAggerConfig(initial_episodes=2, rounds=1, episodes_per_round=1, bc_epochs=2, evaluation_episodes=1)
+    params, history = dagger(make_reference("relocate"), RelocateController, horizon=40, min_goal_steps=25,
+                             config=config)
+    assert [h["round"] for h in history] == [0, 1]
+    assert [h["pairs"] for h in history] == [80, 120]
+    assert all(np.isfinite(h["bc_loss"]) and 0.0 <= h["success_rate"] <= 1.0 for h in history)
+    assert params.transform.in_shift.shape == (39,) and params.transform.out_shift.shape == (30,)
+
+
+def test_plan_cli_refuses_a_scripted_task_without_a_controller(tmp_path, capsys):
+    assert demos.main(["plan", "--task", "pen", "--planner", "scripted", "--num", "1",
+                       "--out", str(tmp_path / "pen.npz")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "no scripted controller for task 'pen'" in err
+    assert not (tmp_path / "pen.npz").exists()
+
+
+def test_plan_cli_scripted_writes_replayable_demos(tmp_path, capsys):
+    out = tmp_path / "relocate.npz"
+    assert demos.main(["plan", "--task", "relocate", "--planner", "scripted", "--num", "2", "--seed", "8",
+                       "--out", str(out)]) == 0
+    saved = demos.load_demos(out, task="relocate")
+    assert saved.num_trajectories == 2 and saved.metadata["planner"]["name"] == "scripted"
+    assert saved.metadata["planner"]["config"] == json.loads(json.dumps(dataclasses.asdict(RelocateScriptConfig())))
+    env = make_reference("relocate")
+    for seed, observations, actions in zip(saved.metadata["episode_reset_seeds"], saved.observations,
+                                           saved.actions):
+        obs, _ = env.reset(seed=seed)
+        for t in range(len(actions)):
+            np.testing.assert_allclose(observations[t], obs, atol=1e-6)
+            obs, *_ = env.step(actions[t])
+    # nothing overwritten
+    assert demos.main(["plan", "--task", "relocate", "--planner", "scripted", "--num", "1",
+                       "--out", str(out)]) == 2
+    assert "file exists" in capsys.readouterr().err
+
+
+def test_distill_cli_refuses_to_overwrite(tmp_path, capsys):
+    (tmp_path / "policy.json").write_text("{}")
+    assert demos.main(["distill", "--task", "relocate", "--out", str(tmp_path / "policy.npz")]) == 2
+    assert "policy.json: file exists" in capsys.readouterr().err
+    assert (tmp_path / "policy.json").read_text() == "{}"
