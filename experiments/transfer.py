@@ -38,10 +38,13 @@ def main() -> None:
             options[name] = float(value)
         except ValueError:
             parser.error(f"--reference-option {item!r}: expected NAME=NUMBER")
-    if "mjx" in args.backends.split(",") and (note := avoid_cpu_cholesky_deadlock(args.episodes)):  # one batch
+    backends = args.backends.split(",")
+    if unknown := [b for b in backends if b not in ("mujoco", "mjx")]:
+        parser.error(f"--backends: unknown {', '.join(map(repr, unknown))} (choose from mujoco, mjx)")
+    if "mjx" in backends and (note := avoid_cpu_cholesky_deadlock(args.episodes)):  # one batch of episodes
         print(note, flush=True)
     results = []
-    for backend in args.backends.split(","):
+    for backend in backends:
         if backend == "mujoco":
             try:
                 result = evaluate_reference(args.task, args.policy, args.episodes, args.seed, options)

@@ -60,7 +60,6 @@ from flax import struct
 
 import mjx_irl
 from mjx_irl.rl import policy
-from mjx_irl.rl.dagger import DAggerConfig, dagger
 from mjx_irl.rl.rollout import success_min_steps as success_min_goal_steps  # the mj_envs rule, one place
 
 FORMAT_VERSION = 1
@@ -722,7 +721,8 @@ def _build_parser() -> argparse.ArgumentParser:
                     "(mjx_irl/scripted.py, relocate) in the Gymnasium-Robotics reference env from "
                     "reset(seed=SEED), reset(seed=SEED+1), ... and save the first NUM successful episodes (per "
                     "episode and worker: MPPI about a minute for relocate, 20 s for pen; scripted about a second).")
-    plan.add_argument("--task", required=True, choices=("pen", "relocate"), help="Adroit task with a planner (mjx_irl/mppi.py)")
+    plan.add_argument("--task", required=True, choices=("pen", "relocate"),
+                      help="Adroit task with a planner (mjx_irl/mppi.py; --planner scripted: mjx_irl/scripted.py)")
     plan.add_argument("--planner", choices=("mppi", "scripted"), default="mppi",
                       help="mppi (default; pen and relocate) or scripted (relocate's reach-grasp-carry controller)")
     plan.add_argument("--num", required=True, type=int, help="number of successful trajectories to keep")
@@ -731,15 +731,19 @@ def _build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--max-episodes", type=int, default=None, help="give up after this many (default 2 * NUM)")
     plan.add_argument("--workers", type=int, default=1, help="episodes planned in parallel processes (default 1)")
     plan.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    from mjx_irl import scripted
+    from mjx_irl.rl.dagger import DAggerConfig
+
     defaults = DAggerConfig()
     distill = commands.add_parser(
         "distill", help="distil the scripted controller into a 2x32 DAPG-layout policy with DAgger",
         description="DAgger (mjx_irl/rl/dagger.py) in the reference env: behaviour cloning on the scripted "
                     "controller's episodes, then rounds of learner episodes labelled with the controller's "
                     "actions. Writes the policy (DAPG-layout npz, for `generate --policy`) and OUT with suffix "
-                    ".json, the per-round history. Relocate: ~1 min per round on 2 shared cores.")
-    distill.add_argument("--task", required=True, choices=("relocate",), help="a task with a scripted controller")
-    distill.add_argument("--out", required=True, type=Path, help="output policy npz path")
+                    ".json, the per-round history. Relocate: about 40 s per round on 2 cores.")
+    distill.add_argument("--task", required=True, choices=sorted(scripted.CONTROLLERS),
+                         help="a task with a scripted controller (mjx_irl/scripted.py)")
+    distill.add_argument("--out", required=True, type=Path, help="output policy path, ending in .npz")
     distill.add_argument("--rounds", type=int, default=defaults.rounds,
                          help=f"aggregation rounds (default {defaults.rounds}, RESULTS.md)")
     distill.add_argument("--episodes-per-round", type=int, default=defaults.episodes_per_round,
@@ -867,10 +871,12 @@ def _plan_command(args: argparse.Namespace) -> DemoSet:
 
 def _distill_command(args: argparse.Namespace) -> tuple[Path, dict]:
     from mjx_irl import scripted
-    from mjx_irl.envs.reference import make_reference
+    from mjx_irl.rl.dagger import DAggerConfig, dagger
 
-    if min(args.rounds, args.episodes_per_round, args.epochs) < 0 or args.epochs < 1:
-        raise DemoError("need --rounds >= 0, --episodes-per-round >= 0 and --epochs >= 1")
+    if min(args.rounds, args.episodes_per_round, args.seed) < 0 or args.epochs < 1:
+        raise DemoError("need --rounds, --episodes-per-round and --seed >= 0 and --epochs >= 1")
+    if args.out.suffix != ".npz":
+        raise DemoError(f"{args.out}: the policy path must end in .npz (the history goes beside it as .json)")
     history_path = args.out.with_suffix(".json")
     for path in (args.out, history_path):
         if path.exists() and not args.overwrite:
@@ -880,10 +886,7 @@ def _distill_command(args: argparse.Namespace) -> tuple[Path, dict]:
     config = DAggerConfig(rounds=args.rounds, episodes_per_round=args.episodes_per_round, bc_epochs=args.epochs,
                           seed=args.seed)
     controller = scripted.CONTROLLERS[args.task]
-    horizon = _make_env(args.task).episode_length
-    params, history = dagger(make_reference(args.task), controller, horizon=horizon,
-                             min_goal_steps=success_min_goal_steps(args.task), config=config,
-                             log=lambda line: print(line, flush=True))
+    params, history = dagger(args.task, controller, config=config, log=lambda line: print(line, flush=True))
     policy.save_policy_npz(params, args.out)
     record = {"task": args.task, "expert": "scripted controller (mjx_irl/scripted.py)",
               "expert_config": dataclasses.asdict(controller.default_config), "dagger": dataclasses.asdict(config),

@@ -70,7 +70,8 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None)
 
 def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
                        model_options: Mapping[str, float] | None = None) -> dict:
-    """The same on the reference CPU env, ``env.reset(seed=seed + i)`` for episode i.
+    """The same on the reference CPU env, ``env.reset(seed=seed + i)`` for episode i. ``policy_path`` may also be
+    the ``PolicyParams`` themselves (DAgger evaluates its rounds' policies so).
 
     ``model_options``: fields of the reference model's ``opt`` to set first, for sim-to-sim probes (e.g.
     ``{"noslip_iterations": 0}``: the reference without the noslip solver, which MJX lacks). An unknown name
@@ -80,7 +81,7 @@ def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
 
     from mjx_irl.envs import make
     from mjx_irl.envs.reference import make_reference, v0_reward
-    from mjx_irl.rl.policy import load_policy_npz, mean_action
+    from mjx_irl.rl.policy import PolicyParams, load_policy_npz, mean_action
     from mjx_irl.rl.rollout import success_min_steps
 
     horizon = make(task).episode_length
@@ -90,7 +91,7 @@ def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
         if not isinstance(current, (int, float)):
             raise ValueError(f"the reference model has no scalar option {name!r} (see mujoco.MjOption)")
         setattr(ref.model.opt, name, int(value) if isinstance(current, int) else float(value))
-    policy = load_policy_npz(_policy_path(policy_path))
+    policy = policy_path if isinstance(policy_path, PolicyParams) else load_policy_npz(_policy_path(policy_path))
     act = jax.jit(lambda o: mean_action(policy, o))
     success, returns = [], []
     start = time.perf_counter()

@@ -19,13 +19,12 @@ ball (body ``Object``) and g the target (site ``target``):
                   force g0 ctrl + b1 q: ctrl = (-b1 q* + qfrc_bias) / g0
                   fingers: k * finger_flexion on the flexion joints, k * thumb_posture on the thumb
 
-Why each part is there (each found on reset seeds 0-29 on 2026-12-17, ``python -m mjx_irl.demos plan --planner
-scripted``): the arm servos are ``500 ctrl - 200 q``, so without gravity compensation the 48 N on the vertical
+Why each part is there (each found on reset seeds 0-19 or 0-29 on 2026-12-17, ``experiments/RESULTS.md``): the arm servos are ``500 ctrl - 200 q``, so without gravity compensation the 48 N on the vertical
 slide sags the hand by 0.24 m; the arm is lightly damped (20 N s/m on 4.6 kg), so a pure position law
-oscillates about the ball (20 % success with ``slide_damping`` 0 against 100 % with 0.3), which is why the
+oscillates about the ball (6 of 30 episodes succeed with ``slide_damping`` 0, 30 of 30 with 0.3), which is why the
 slides' velocities, not in the policy's observation, enter; the hand rests on its vertical slide's lower limit,
 so the least-squares step must drop joints at a limit, or it keeps asking that slide to lower the palm; holding
-the palm 2 cm behind the ball's centre (``grasp_offset``) lets the fingers wrap it (65 % success at 0).
+the palm 2 cm behind the ball's centre (``grasp_offset``) lets the fingers wrap it (18 of 20 at 0).
 """
 
 from __future__ import annotations
@@ -45,24 +44,24 @@ THUMB_ACTUATORS = (25, 26, 27, 28, 29)
 
 @dataclasses.dataclass(frozen=True)
 class RelocateScriptConfig:
-    """The controller's settings (module docstring); defaults tuned on reset seeds 0-29 on 2026-12-17."""
+    """The controller's settings (module docstring). "swept": chosen from the values listed on reset seeds 0-19 or
+    0-29 (RESULTS.md, 2026-12-17); "hand-set": set by hand in the first trials and not swept."""
 
-    grasp_offset: tuple[float, float, float] = (0.0, -0.02, 0.0)  # palm target relative to the ball (m)
-    approach_height: float = 0.06  # come down on the ball from this far above it (m)
-    approach_radius: float = 0.03  # horizontal palm-ball distance under which the palm descends (m)
-    close_radius: float = 0.045  # the fingers start closing at this palm-grasp point distance (m)
-    full_close_radius: float = 0.02  # and are fully closed at this one (m)
-    finger_flexion: float = 1.3  # flexion joints' target when closed (rad; their range is 0-1.571)
-    thumb_posture: tuple[float, float, float, float, float] = (0.4, 1.2, 0.0, 0.3, -0.6)  # THJ4..THJ0 closed (rad)
-    carry_flexion: float = 0.6  # fraction of finger_flexion the fingers' mean must reach before carrying
-    max_palm_step: float = 0.03  # palm error norm clip (m): the speed of the reach and the carry
-    position_gain: float = 10.0  # joint target = q + gain * dq
-    slide_damping: float = 0.3  # joint-target units per (m/s) of the arm slides' velocity
-    posture_gain: float = 0.02  # pulls the arm's rotations and wrist towards 0
-    ik_damping: float = 1e-3  # damped least squares (m^2)
-    ik_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.2, 0.2)  # slides, rotations, wrist
-    limit_margin: float = 0.05  # a joint within max(0.02, margin * range) of a limit counts as at it
-
+    grasp_offset: tuple[float, float, float] = (0.0, -0.02, 0.0)  # swept (0 / -0.02 m in y): RESULTS.md 2026-12-17
+    approach_height: float = 0.06  # hand-set: clears the ball (radius 0.035) as the palm arrives over it
+    approach_radius: float = 0.03  # hand-set: the palm descends once within it of the grasp point, horizontally
+    close_radius: float = 0.045  # hand-set: the fingers start closing here (m from the grasp point) ...
+    full_close_radius: float = 0.02  # ... and are fully closed here, as the palm settles on the ball
+    finger_flexion: float = 1.3  # hand-set: flexion joints' closed target (rad; their range is 0-1.571)
+    thumb_posture: tuple[float, ...] = (0.4, 1.2, 0.0, 0.3, -0.6)  # hand-set: THJ4..THJ0 opposed to the fingers (rad)
+    carry_flexion: float = 0.6  # hand-set: share of finger_flexion the fingers' mean must reach before carrying
+    max_palm_step: float = 0.03  # swept (0.03 / 0.045 / 0.06 m): palm error norm clip, the reach and carry speed
+    position_gain: float = 10.0  # swept (6 / 10 / 14): joint target = q + gain * dq
+    slide_damping: float = 0.3  # swept (0 / 0.3): joint-target units per (m/s) of the arm slides' velocity
+    posture_gain: float = 0.02  # hand-set: pulls the arm's rotations and wrist gently towards 0
+    ik_damping: float = 1e-3  # hand-set: damped least squares (m^2), small against J W J' (~0.1-1)
+    ik_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.2, 0.2)  # hand-set: slides, rotations, wrist
+    limit_margin: float = 0.05  # hand-set: within max(0.02, margin * range) of a limit counts as at it
 
 class RelocateController:
     """The scripted relocate controller (module docstring) on the reference env's current state.
@@ -98,10 +97,10 @@ class RelocateController:
         jacobian = self.jacobian[:, :NUM_ARM_JOINTS]
         q = data.qpos[:NUM_ARM_JOINTS]
         weights = np.asarray(config.ik_weights, np.float64)
-        for _ in range(3):
+        for _ in range(NUM_ARM_JOINTS):  # each pass drops at least one joint, or ends
             jw = jacobian * weights
             step = weights * (jw.T @ np.linalg.solve(jw @ jw.T + config.ik_damping * np.eye(3), palm_error))
-            blocked = ((q <= self.near_low) & (step < 0)) | ((q >= self.near_high) & (step > 0))
+            blocked = (((q <= self.near_low) & (step < 0)) | ((q >= self.near_high) & (step > 0))) & (weights > 0)
             if not blocked.any():
                 break
             weights = np.where(blocked, 0.0, weights)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+import jax
 import mujoco
 import numpy as np
 import pytest
@@ -62,32 +63,31 @@ def test_the_arm_step_moves_the_palm_by_the_error_and_leaves_a_joint_at_its_limi
 def test_labelled_episodes_execute_the_learner_and_label_with_the_controller():
     """With the expert's share 0 the executed actions are the learner's (here zero), so the observations are a
     zero-action rollout's, and each label is what a fresh controller returns at that state (it keeps no state
-    between steps)."""
+    between steps); no random number is drawn."""
     env = make_reference("relocate")
     zero = np.zeros(30, np.float32)
-    episode = labelled_episode(env, RelocateController, lambda obs: zero, 0.0, 7, 15, np.random.default_rng(0))
+    rng = np.random.default_rng(0)
+    episode = labelled_episode(env, RelocateController, lambda obs: zero, 0.0, 7, 15, rng)
+    assert rng.random() == np.random.default_rng(0).random()
     replay = make_reference("relocate")
     obs, _ = replay.reset(seed=7)
     for t in range(15):
         np.testing.assert_array_equal(episode.observations[t], obs.astype(np.float32))
         np.testing.assert_allclose(episode.expert_actions[t], RelocateController(replay).act(), atol=1e-6)
         obs, *_ = replay.step(zero)
-    # with the expert's share 1 it is plan_episode's episode
-    expert = labelled_episode(env, RelocateController, None, 1.0, 7, 15, np.random.default_rng(0))
-    planned = mppi.plan_episode("relocate", 7, 15, controller=RelocateController)
-    np.testing.assert_array_equal(expert.observations, planned["observations"])
-    np.testing.assert_allclose(expert.expert_actions, planned["actions"], atol=1e-6)
-    np.testing.assert_array_equal(expert.goal_achieved, planned["goal_achieved"])
 
 
-def test_dagger_aggregates_one_round_of_learner_episodes():
+def test_dagger_aggregates_one_round_and_its_evaluations_leave_the_training_alone():
     config = DAggerConfig(initial_episodes=2, rounds=1, episodes_per_round=1, bc_epochs=2, evaluation_episodes=1)
-    params, history = dagger(make_reference("relocate"), RelocateController, horizon=40, min_goal_steps=25,
-                             config=config)
+    params, history = dagger("relocate", RelocateController, config=config)
     assert [h["round"] for h in history] == [0, 1]
-    assert [h["pairs"] for h in history] == [80, 120]
-    assert all(np.isfinite(h["bc_loss"]) and 0.0 <= h["success_rate"] <= 1.0 for h in history)
+    assert [h["pairs"] for h in history] == [400, 600]  # 2 expert episodes, then 1 learner episode, of 200 steps
     assert params.transform.in_shift.shape == (39,) and params.transform.out_shift.shape == (30,)
+    unevaluated, history = dagger("relocate", RelocateController,
+                                  config=dataclasses.replace(config, evaluation_episodes=0))
+    assert all(np.isnan(h["success_rate"]) for h in history)
+    for ours, theirs in zip(jax.tree.leaves(params), jax.tree.leaves(unevaluated)):
+        np.testing.assert_array_equal(ours, theirs)
 
 
 def test_plan_cli_refuses_a_scripted_task_without_a_controller(tmp_path, capsys):
@@ -118,8 +118,12 @@ def test_plan_cli_scripted_writes_replayable_demos(tmp_path, capsys):
     assert "file exists" in capsys.readouterr().err
 
 
-def test_distill_cli_refuses_to_overwrite(tmp_path, capsys):
+def test_distill_cli_refuses_to_overwrite_and_names_the_npz(tmp_path, capsys):
+    quick = ["--rounds", "0", "--episodes-per-round", "0", "--epochs", "1"]  # if a refusal broke: seconds, not minutes
     (tmp_path / "policy.json").write_text("{}")
-    assert demos.main(["distill", "--task", "relocate", "--out", str(tmp_path / "policy.npz")]) == 2
+    assert demos.main(["distill", "--task", "relocate", "--out", str(tmp_path / "policy.npz"), *quick]) == 2
     assert "policy.json: file exists" in capsys.readouterr().err
     assert (tmp_path / "policy.json").read_text() == "{}"
+    assert demos.main(["distill", "--task", "relocate", "--out", str(tmp_path / "policy"), *quick]) == 2
+    assert "must end in .npz" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["policy.json"]

@@ -34,80 +34,82 @@ from mjx_irl.rl.policy import PolicyConfig, PolicyParams, init_policy, mean_acti
 
 @dataclasses.dataclass(frozen=True)
 class DAggerConfig:
-    """Defaults: relocate's, from the scripted controller's distillation on 2026-12-17 (RESULTS.md)."""
+    """Defaults: relocate's, set for the scripted controller's distillation on 2026-12-17 (RESULTS.md)."""
 
-    initial_episodes: int = 25  # the expert's own episodes in D_0 (reset seeds 0 ..), as many as DAPG's demos
-    rounds: int = 12  # aggregation rounds (6 reached 75 % success in the reference env, 12 more: RESULTS.md)
-    episodes_per_round: int = 20  # learner episodes labelled per round
-    beta_decay: float = 0.5  # the expert's share of executed actions in round k: beta_decay ** (k + 1)
-    bc_epochs: int = 60  # behaviour cloning epochs per round (the DAPG warm start uses 5 on 25 episodes)
-    evaluation_episodes: int = 20  # mean-action episodes of each round's policy in the reference env
-    seed: int = 0  # initial weights, minibatches, expert-or-learner draws; reset seeds are 10000 + 1000 k + i
-    evaluation_seed: int = 500  # evaluation episodes reset from evaluation_seed + i (not the training resets)
+    initial_episodes: int = 25  # the expert's own episodes in D_0 (reset seeds 0 ..): DAPG's 25 demonstrations
+    rounds: int = 12  # set on 2026-12-17: success passed 0.9 in rounds 8-12 (RESULTS.md, relocate's history)
+    episodes_per_round: int = 20  # set on 2026-12-17 (a 4,000-pair round: fits in about 40 s on 2 cores)
+    beta_decay: float = 0.5  # expert share beta_k = decay^(k+1): Ross et al.'s geometric schedule, p = 0.5
+    bc_epochs: int = 60  # set on 2026-12-17 (40 epochs: MSE 0.0016 on D_0; the DAPG warm start's 5 left 0.0057)
+    evaluation_episodes: int = 20  # mean-action reference episodes per round; they draw no training randomness
+    seed: int = 0  # initial weights, minibatches, expert-or-learner draws; learner resets 10000 + 1000 k + i
+    evaluation_seed: int = 500  # evaluation resets evaluation_seed + i, apart from every training reset
 
 
 @dataclasses.dataclass
 class Episode:
-    """One reference-env episode: observations (T, obs_dim) before each step, the expert's actions there
-    (T, act_dim), and goal flags (T,) after each step."""
+    """One learner episode: observations (T, obs_dim) before each step and the expert's actions there
+    (T, act_dim)."""
 
     observations: np.ndarray
     expert_actions: np.ndarray
-    goal_achieved: np.ndarray
 
 
-def labelled_episode(env, make_expert: Callable[[Any], Any], learner: Callable[[np.ndarray], np.ndarray] | None,
+def labelled_episode(env, make_expert: Callable[..., Any], learner: Callable[[np.ndarray], np.ndarray],
                      expert_share: float, reset_seed: int, horizon: int, rng: np.random.Generator) -> Episode:
     """An episode from ``env.reset(seed=reset_seed)`` that executes the expert's action with probability
-    ``expert_share`` and ``learner(obs)`` otherwise (``learner`` None: the expert's always), labelling every
-    state with the expert's action. ``make_expert(env).act()`` gives the expert's action (A,) for the env's
-    current state."""
+    ``expert_share`` (one draw of ``rng`` per step, none when the share is 0 or 1) and ``learner(obs)``
+    otherwise, labelling every state with the expert's action. ``make_expert(env).act()`` gives the expert's
+    action (A,) for the env's current state."""
     obs, _ = env.reset(seed=reset_seed)
     expert = make_expert(env)
-    observations, labels, goals = [], [], []
+    observations, labels = [], []
     for _ in range(horizon):
         # float32, clipped: the actions plan_episode executes and the demonstration files store
         label = np.clip(expert.act(), -1.0, 1.0).astype(np.float32)
         observations.append(obs)
         labels.append(label)
-        executed = label if learner is None or rng.random() < expert_share else learner(obs)
-        obs, _, _, _, info = env.step(np.clip(np.asarray(executed, np.float32), -1.0, 1.0))
-        goals.append(bool(info["success"]))
-    return Episode(np.asarray(observations, np.float32), np.asarray(labels, np.float32), np.asarray(goals))
+        use_expert = expert_share >= 1.0 or (expert_share > 0.0 and rng.random() < expert_share)
+        executed = label if use_expert else learner(obs)
+        obs, *_ = env.step(np.clip(np.asarray(executed, np.float32), -1.0, 1.0))
+    return Episode(np.asarray(observations, np.float32), np.asarray(labels, np.float32))
 
 
-def dagger(env, make_expert: Callable[[Any], Any], *, horizon: int, min_goal_steps: int,
-           config: DAggerConfig = DAggerConfig(),
+def dagger(task: str, make_expert: Callable[..., Any], *, config: DAggerConfig = DAggerConfig(),
            policy_config: PolicyConfig = PolicyConfig(), log: Callable[[str], None] | None = None
            ) -> tuple[PolicyParams, list[dict[str, float]]]:
-    """The DAgger loop of the module docstring in the reference env ``env``.
+    """The DAgger loop of the module docstring in ``task``'s reference env.
 
     Args:
-      make_expert: ``make_expert(env).act()`` is the expert's action (A,) for the env's current state.
-      horizon: episode length; min_goal_steps: success is goal on more than this many steps (mj_envs rule).
+      make_expert: the expert's class, ``make_expert(env, config, rng=...)`` with MPPI's ``act()`` (the
+        interface of ``mppi.plan_episode``; ``mjx_irl.scripted.CONTROLLERS``).
 
     Returns:
       the final policy and one record per fitted policy (rounds + 1): round, pairs, bc_loss, and the
-      mean-action success rate on ``evaluation_episodes`` reference episodes.
+      mean-action success rate on ``evaluation_episodes`` reference episodes (``evaluate.evaluate_reference``).
     """
-    rng = np.random.default_rng(config.seed)
-    expert_episodes = [labelled_episode(env, make_expert, None, 1.0, i, horizon, rng)
-                       for i in range(config.initial_episodes)]
-    observations = [e.observations for e in expert_episodes]
-    actions = [e.expert_actions for e in expert_episodes]
+    from mjx_irl.envs import make
+    from mjx_irl.envs.reference import make_reference
+    from mjx_irl.evaluate import evaluate_reference
+    from mjx_irl.mppi import plan_episode
+
+    horizon = make(task).episode_length
+    expert_episodes = [plan_episode(task, seed, horizon, controller=make_expert)
+                       for seed in range(config.initial_episodes)]
+    observations = [e["observations"] for e in expert_episodes]
+    actions = [e["actions"] for e in expert_episodes]
     key = jax.random.key(config.seed)
     init_key, key = jax.random.split(key)
     initial = init_policy(policy_config, init_key, observations[0].shape[1], actions[0].shape[1])
+    rng = np.random.default_rng(config.seed)
+    env = make_reference(task)
     history, start = [], time.perf_counter()
     for k in range(config.rounds + 1):
         key, bc_key = jax.random.split(key)
         params, bc_metrics = behavior_cloning(BCConfig(epochs=config.bc_epochs), initial,
                                               np.concatenate(observations), np.concatenate(actions), bc_key)
-        act = jax.jit(lambda o, p=params: mean_action(p, o))
-        learner = lambda obs: np.asarray(act(jnp.asarray(obs, jnp.float32)))  # noqa: E731
-        evaluations = [labelled_episode(env, make_expert, learner, 0.0, config.evaluation_seed + i, horizon, rng)
-                       for i in range(config.evaluation_episodes)]
-        success = float(np.mean([e.goal_achieved.sum() > min_goal_steps for e in evaluations]))
+        success = (evaluate_reference(task, params, config.evaluation_episodes, config.evaluation_seed)["success_rate"]
+                   if config.evaluation_episodes else float("nan"))
         history.append({"round": k, "pairs": int(sum(len(o) for o in observations)),
                         "bc_loss": float(bc_metrics["bc_loss_after"]), "success_rate": success,
                         "seconds": round(time.perf_counter() - start, 1)})
@@ -116,6 +118,8 @@ def dagger(env, make_expert: Callable[[Any], Any], *, horizon: int, min_goal_ste
                 f"success {success:.2f} ({config.evaluation_episodes} episodes), {history[-1]['seconds']:.0f} s")
         if k == config.rounds:
             return params, history
+        act = jax.jit(lambda o, p=params: mean_action(p, o))
+        learner = lambda obs: np.asarray(act(jnp.asarray(obs, jnp.float32)))  # noqa: E731
         share = config.beta_decay ** (k + 1)
         for i in range(config.episodes_per_round):
             episode = labelled_episode(env, make_expert, learner, share, 10000 + 1000 * k + i, horizon, rng)
