@@ -103,6 +103,7 @@ def dagger(task: str, make_expert: Callable[..., Any], *, config: DAggerConfig =
     initial = init_policy(policy_config, init_key, observations[0].shape[1], actions[0].shape[1])
     rng = np.random.default_rng(config.seed)
     env = make_reference(task)
+    policy_mean = jax.jit(mean_action)  # compiled once: each round's params are an argument, not a new closure
     history, start = [], time.perf_counter()
     for k in range(config.rounds + 1):
         key, bc_key = jax.random.split(key)
@@ -118,8 +119,7 @@ def dagger(task: str, make_expert: Callable[..., Any], *, config: DAggerConfig =
                 f"success {success:.2f} ({config.evaluation_episodes} episodes), {history[-1]['seconds']:.0f} s")
         if k == config.rounds:
             return params, history
-        act = jax.jit(lambda o, p=params: mean_action(p, o))
-        learner = lambda obs: np.asarray(act(jnp.asarray(obs, jnp.float32)))  # noqa: E731
+        learner = lambda obs, p=params: np.asarray(policy_mean(p, jnp.asarray(obs, jnp.float32)))  # noqa: E731
         share = config.beta_decay ** (k + 1)
         for i in range(config.episodes_per_round):
             episode = labelled_episode(env, make_expert, learner, share, 10000 + 1000 * k + i, horizon, rng)
