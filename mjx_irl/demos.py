@@ -331,6 +331,14 @@ def _check_file(path: Path) -> None:
         raise DemoError(f"{path}: not a regular file")
 
 
+def _check_new_file(path: Path, overwrite: bool, how_to_overwrite: str = "pass --overwrite") -> None:
+    """Refuses to write ``path`` when it exists (unless ``overwrite``) or its folder is missing, before any work."""
+    if path.exists() and not overwrite:
+        raise DemoError(f"{path}: file exists ({how_to_overwrite} to replace it)")
+    if not path.parent.is_dir():
+        raise DemoError(f"{path}: folder {path.parent} does not exist")
+
+
 def load_demos(path: str | os.PathLike, task: str | None = None, expected_obs_dim: int | None = None,
                expected_act_dim: int | None = None) -> DemoSet:
     """Loads and validates a demonstration npz (format_version 1, or the DAPG npz export).
@@ -431,10 +439,7 @@ def save_demos(path: str | os.PathLike, demos: DemoSet, overwrite: bool = False)
         is not JSON-serialisable.
     """
     path = Path(path)
-    if path.exists() and not overwrite:
-        raise DemoError(f"{path}: file exists (pass overwrite=True to replace it)")
-    if not path.parent.is_dir():
-        raise DemoError(f"{path}: folder {path.parent} does not exist")
+    _check_new_file(path, overwrite, "pass overwrite=True")
     metadata = {"package_version": mjx_irl.__version__, **demos.metadata}
     try:
         metadata_json = json.dumps(metadata, sort_keys=True, allow_nan=False)
@@ -773,8 +778,7 @@ def _generate_command(args: argparse.Namespace) -> DemoSet:
     batch_size = min(args.num, 64) if args.batch_size is None else args.batch_size
     if max_episodes < args.num or batch_size < 1:
         raise DemoError("--max-episodes must be >= --num and --batch-size >= 1")
-    if args.out.exists() and not args.overwrite:
-        raise DemoError(f"{args.out}: file exists (pass --overwrite to replace it)")
+    _check_new_file(args.out, args.overwrite)
     from mjx_irl.cli import avoid_cpu_cholesky_deadlock  # before anything starts JAX's backend
 
     if note := avoid_cpu_cholesky_deadlock(batch_size):
@@ -809,10 +813,7 @@ def _plan_command(args: argparse.Namespace) -> DemoSet:
     max_episodes = 2 * args.num if args.max_episodes is None else args.max_episodes
     if args.num < 1 or max_episodes < args.num or args.workers < 1:
         raise DemoError("need --num >= 1, --max-episodes >= --num and --workers >= 1")
-    if args.out.exists() and not args.overwrite:
-        raise DemoError(f"{args.out}: file exists (pass --overwrite to replace it)")
-    if not args.out.parent.is_dir():
-        raise DemoError(f"{args.out}: folder {args.out.parent} does not exist")
+    _check_new_file(args.out, args.overwrite)
     if args.planner == "scripted":
         from mjx_irl import scripted
 
@@ -879,10 +880,7 @@ def _distill_command(args: argparse.Namespace) -> tuple[Path, dict]:
         raise DemoError(f"{args.out}: the policy path must end in .npz (the history goes beside it as .json)")
     history_path = args.out.with_suffix(".json")
     for path in (args.out, history_path):
-        if path.exists() and not args.overwrite:
-            raise DemoError(f"{path}: file exists (pass --overwrite to replace it)")
-    if not args.out.parent.is_dir():
-        raise DemoError(f"{args.out}: folder {args.out.parent} does not exist")
+        _check_new_file(path, args.overwrite)
     config = DAggerConfig(rounds=args.rounds, episodes_per_round=args.episodes_per_round, bc_epochs=args.epochs,
                           seed=args.seed)
     controller = scripted.CONTROLLERS[args.task]

@@ -79,12 +79,12 @@ def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
     """
     import jax
 
-    from mjx_irl.envs import make
+    from mjx_irl.envs import env_class
     from mjx_irl.envs.reference import make_reference, v0_reward
     from mjx_irl.rl.policy import PolicyParams, load_policy_npz, mean_action
     from mjx_irl.rl.rollout import success_min_steps
 
-    horizon = make(task).episode_length
+    horizon = env_class(task).episode_length  # no MJX model built: DAgger calls this every round
     ref = make_reference(task)
     for name, value in (model_options or {}).items():
         current = getattr(ref.model.opt, name, None) if not name.startswith("_") else None

@@ -537,6 +537,9 @@ def test_generate_cli_with_a_toy_env(tmp_path, monkeypatch, capsys):
           str(tmp_path / "none.npz")], ("does not exist",)),
         (["generate", "--task", "hammer", "--num", "3", "--out", str(tmp_path / "b.npz"), "--policy",
           str(door_policy)], ("(39, 28)", "hammer")),
+        # A missing output folder is refused first (here before the missing policy), not after the rollouts.
+        (["generate", "--task", "hammer", "--num", "3", "--out", str(tmp_path / "no" / "b.npz"), "--policy",
+          str(tmp_path / "none.npz")], ("folder", "does not exist")),
     ]:
         assert demos.main(bad_argv) == 2
         err = capsys.readouterr().err

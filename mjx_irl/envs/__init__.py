@@ -8,8 +8,9 @@ from mjx_irl.envs.types import Env, State
 TASKS = ("hammer", "door", "pen", "relocate")
 
 
-def make(task: str, sim: SimConfig = SimConfig()) -> AdroitHandEnv:
-    """Build the MJX env of an Adroit task. Raises ValueError for an unknown name."""
+def env_class(task: str) -> type[AdroitHandEnv]:
+    """The env class of an Adroit task, unbuilt: its class attributes (``episode_length``) cost no model load.
+    Raises ValueError for an unknown name."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; expected one of: {', '.join(TASKS)}")
     if task == "hammer":
@@ -20,7 +21,12 @@ def make(task: str, sim: SimConfig = SimConfig()) -> AdroitHandEnv:
         from mjx_irl.envs.pen import PenEnv as cls
     else:
         from mjx_irl.envs.relocate import RelocateEnv as cls
-    return cls(sim)
+    return cls
 
 
-__all__ = ["TASKS", "make", "AdroitHandEnv", "SimConfig", "Env", "State"]
+def make(task: str, sim: SimConfig = SimConfig()) -> AdroitHandEnv:
+    """Build the MJX env of an Adroit task. Raises ValueError for an unknown name."""
+    return env_class(task)(sim)
+
+
+__all__ = ["TASKS", "env_class", "make", "AdroitHandEnv", "SimConfig", "Env", "State"]
