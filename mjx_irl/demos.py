@@ -48,6 +48,7 @@ import os
 import pickle
 import secrets
 import sys
+import time
 import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -619,13 +620,15 @@ def rollout_episodes(env, policy_fn: Callable[[jax.Array], jax.Array], keys: jax
 def generate_demos(env, policy_fn: Callable[[jax.Array], jax.Array], key: jax.Array, *, task: str,
                    num: int, max_episodes: int, batch_size: int, horizon: int | None = None,
                    min_goal_steps: int | None = None,
-                   metadata: Mapping[str, Any] | None = None) -> DemoSet:
+                   metadata: Mapping[str, Any] | None = None,
+                   log: Callable[[str], None] | None = None) -> DemoSet:
     """Rolls out batches of episodes and keeps the first ``num`` successful ones (in rollout order).
 
     Batch ``c`` resets from ``jax.random.split(jax.random.fold_in(key, c), batch_size)``; at most
     ``max_episodes`` episodes are considered (the last batch is cut). Success is the mj_envs rule
     ``sum_t goal_achieved > min_goal_steps`` (default: the task's, see :func:`success_min_goal_steps`).
     Metadata gets ``success_rate`` (successes / episodes considered) and ``episodes_rolled_out``.
+    ``log``, if given, gets one line per batch (progress: the first batch includes compilation).
 
     Raises:
       DemoError: fewer than ``num`` successes within ``max_episodes``.
@@ -635,6 +638,7 @@ def generate_demos(env, policy_fn: Callable[[jax.Array], jax.Array], key: jax.Ar
     rollout = jax.jit(functools.partial(rollout_episodes, env, policy_fn, horizon=horizon))
     kept: list[tuple[np.ndarray, ...]] = []
     rolled = successes = batch_index = 0
+    start = time.perf_counter()
     while len(kept) < num and rolled < max_episodes:
         batch = jax.device_get(rollout(jax.random.split(jax.random.fold_in(key, batch_index), batch_size)))
         batch_index += 1
@@ -645,6 +649,9 @@ def generate_demos(env, policy_fn: Callable[[jax.Array], jax.Array], key: jax.Ar
         for b in np.flatnonzero(success)[: num - len(kept)]:
             params = {name: np.asarray(value[b]) for name, value in batch.reset_params.items()}
             kept.append((batch.observations[b], batch.actions[b], batch.rewards[b], batch.goal_achieved[b], params))
+        if log is not None:
+            log(f"batch {batch_index}: {rolled} of at most {max_episodes} episodes rolled out, {successes} "
+                f"successful, {len(kept)} of {num} kept ({time.perf_counter() - start:.0f} s)")
     if len(kept) < num:
         raise DemoError(f"only {successes} of {rolled} episodes succeeded (needed {num}); "
                         "raise --max-episodes or check the policy")
@@ -800,7 +807,8 @@ def _generate_command(args: argparse.Namespace) -> DemoSet:
         env, functools.partial(policy.mean_action, params), jax.random.key(args.seed), task=args.task,
         num=args.num, max_episodes=max_episodes, batch_size=batch_size,
         metadata={"source": "policy_rollout", "policy_checkpoint": str(args.policy),
-                  "policy_sha256": _sha256(args.policy), "seed": args.seed, "action": "mean"})
+                  "policy_sha256": _sha256(args.policy), "seed": args.seed, "action": "mean"},
+        log=lambda line: print(line, flush=True))
     save_demos(args.out, demos, overwrite=args.overwrite)
     return demos
 

@@ -518,7 +518,11 @@ def test_generate_cli_with_a_toy_env(tmp_path, monkeypatch, capsys):
     argv = ["generate", "--task", "hammer", "--num", "3", "--out", str(out), "--policy", str(HAMMER_POLICY),
             "--seed", "5", "--batch-size", "2"]
     assert demos.main(argv) == 0
-    assert "wrote" in capsys.readouterr().out
+    out_text = capsys.readouterr().out
+    assert "wrote" in out_text
+    # Progress: one line per batch of 2 (3 kept of 3 needs two batches, the toy env always succeeding).
+    assert "batch 1: 2 of at most 12 episodes rolled out, 2 successful, 2 of 3 kept" in out_text
+    assert "batch 2: 4 of at most 12 episodes rolled out, 4 successful, 3 of 3 kept" in out_text
     generated = demos.load_demos(out, task="hammer")
     assert generated.num_trajectories == 3 and list(generated.lengths) == [30, 30, 30]
     meta = generated.metadata
