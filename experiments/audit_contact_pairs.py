@@ -18,6 +18,7 @@ import warnings
 import mujoco
 import numpy as np
 
+from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.envs import TASKS, make
 from mjx_irl.envs.reference import make_reference
 
@@ -52,6 +53,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--steps", type=int, default=40, help="random-action steps per episode (default 40)")
     args = parser.parse_args()
+    avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
     warnings.filterwarnings("ignore", message=".*reward functions were updated.*")
     for task in args.tasks.split(","):
         ours = make(task).mj_model

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.envs import SimConfig, make
 from mjx_irl.envs.hand import mjx
 from report import finish_report, git_commit, gpu_timing_lock  # experiments/report.py
@@ -131,6 +132,7 @@ def main() -> None:
     parser.add_argument("--reference", action="store_true", help="time the reference CPU env on one core")
     parser.add_argument("--out", help="append the Markdown table to this file")
     args = parser.parse_args()
+    avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
 
     device = jax.devices()[0].device_kind
     flags = os.environ.get("XLA_FLAGS", "")

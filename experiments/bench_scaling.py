@@ -30,6 +30,7 @@ import time
 import jax
 
 from mjx_irl import parallel, run
+from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from report import finish_report  # experiments/report.py
 
 
@@ -79,6 +80,7 @@ def main() -> None:
     parser.add_argument("--devices", default="1,2,4,8", help="device counts to try (those available are used)")
     parser.add_argument("--out", help="append the Markdown table to this file")
     args = parser.parse_args()
+    avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
 
     available = jax.local_device_count()
     counts = [d for d in (int(text) for text in args.devices.split(",")) if d <= available]

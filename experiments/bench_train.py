@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_irl import train
+from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import make
 from mjx_irl.irl.config import IRLHyperparams
@@ -93,6 +94,7 @@ def main() -> None:
     parser.add_argument("--compile-workers", type=int, default=2, help="programs compiled at once (default: 2)")
     parser.add_argument("--out")
     args = parser.parse_args()
+    avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
     lines = [f"### Training throughput — {jax.devices()[0].device_kind}, {datetime.date.today()}, commit {git_commit()}",
              "", "| task | method | trajectories/iter | members | s/iteration | env steps/s | compile s |",
              "|---|---|---|---|---|---|---|"]

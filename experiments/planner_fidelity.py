@@ -25,6 +25,7 @@ import datetime
 import statistics
 
 from mjx_irl import mppi
+from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.envs import SimConfig, make
 from mjx_irl.envs.reference import make_reference, use_model
 from report import finish_report, git_commit  # experiments/report.py
@@ -60,6 +61,7 @@ def main() -> None:
     parser.add_argument("--models", default="reference,ours", help=f"comma-separated, of {', '.join(MODELS)}")
     parser.add_argument("--out", help="append the Markdown table to this file")
     args = parser.parse_args()
+    avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
     models = args.models.split(",")
     if unknown := sorted(set(models) - set(MODELS)):
         parser.error(f"unknown --models {unknown}; known: {', '.join(MODELS)}")

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_irl import train
+from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import make
 from report import finish_report, git_commit  # experiments/report.py
@@ -56,6 +57,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out")
     args = parser.parse_args()
+    avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
 
     env = make(args.task)
     demo_set = load_demos(args.demos or ASSETS / f"{args.task}.npz", task=args.task)

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_irl import runlog, train
+from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import TASKS, make
 from mjx_irl.export import ExportError, load_export
@@ -123,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="PNG path; the binned means go to <out>.csv")
     parser.add_argument("--overwrite", action="store_true")
     args = parser.parse_args(argv)
+    avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
     dims = args.distance_dims or DEFAULT_DISTANCE_DIMS.get(args.task)
     if dims is None:
         parser.exit(2, f"error: {args.task} has no default distance; give --distance-dims START:STOP\n")

@@ -41,8 +41,8 @@ def main() -> None:
     backends = args.backends.split(",")
     if unknown := [b for b in backends if b not in ("mujoco", "mjx")]:
         parser.error(f"--backends: unknown {', '.join(map(repr, unknown))} (choose from mujoco, mjx)")
-    if "mjx" in backends and (note := avoid_cpu_cholesky_deadlock(args.episodes)):  # one batch of episodes
-        print(note, flush=True)
+    if "mjx" in backends:
+        avoid_cpu_cholesky_deadlock()
     results = []
     for backend in backends:
         if backend == "mujoco":

@@ -20,6 +20,7 @@ import contextlib
 import functools
 import itertools
 import math
+import re
 import signal
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -55,15 +56,14 @@ def enable_compilation_cache() -> str:
     return folder
 
 
-# jaxlib 0.10.2 on a CPU splits a batch of Cholesky factorizations f32[B, n, n] over XLA's CPU thread pool once
-# it holds more than 2^16 numbers (B n^2 > 65536: onsets measured at n = 24, 30, 36 between B = 108-120, 71-73,
-# 50-52) and waits for the parts on that same pool: with 2 threads both wait and the run hangs at 0 % CPU
-# (experiments/RESULTS.md, "batched Cholesky deadlock"). MJX factorizes nv x nv matrices; relocate's nv = 36
-# puts its onset at 50 envs (a 50-episode relocate evaluation hung, 2026-12-17), hence 32, with a margin that
-# tests/test_cli_errors.py checks against every task's nv. A relocate DAPG training run of 24 envs hung in the
-# same kernel too (2026-12-17: some batch in the training step is bigger than the env batch; not found); a
-# lower threshold for training waits for a full test-suite run with it (README, known problem).
-CPU_DEADLOCK_MIN_ENVS = 32
+# jaxlib 0.10 on a CPU splits batched LAPACK factorizations over XLA's CPU thread pool and waits for the parts on
+# that same pool: when every pool thread is such a waiter the run hangs at 0 % CPU (experiments/RESULTS.md,
+# "batched Cholesky deadlock"). No batch size is safe in real MJX programs: a relocate DAPG run of 24 envs and a
+# 25-episode pen rollout hung (2026-12-17), far below the onset a bare Cholesky batch shows (B n^2 > 2^16). A
+# one-thread pool cannot deadlock, and on 2 cores it is no slower (cpu-smoke hammer: 9.7 s per iteration against
+# 11.4 s with two threads, 2026-12-17). jaxlib 0.11 runs the parts inline in open-source builds (jax-ml/jax PR
+# #39383; not verified here: this machine has 0.10.2 only).
+CPU_DEADLOCK_FIXED_JAXLIB = (0, 11)
 
 
 def gpu_plugin_installed() -> bool:
@@ -74,25 +74,36 @@ def gpu_plugin_installed() -> bool:
                for name in ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin"))
 
 
-def avoid_cpu_cholesky_deadlock(num_envs: int, environ: dict[str, str] | None = None,
-                                gpu_plugin: bool | None = None) -> str | None:
+def avoid_cpu_cholesky_deadlock(environ: dict[str, str] | None = None, gpu_plugin: bool | None = None,
+                                jaxlib_version: str | None = None,
+                                log: Callable[[str], None] | None = functools.partial(print, flush=True),
+                                ) -> str | None:
     """Before JAX starts its CPU backend: give XLA's CPU pool one thread (``PJRT_NPROC=1``), which cannot deadlock,
-    when the run will be on the CPU (``JAX_PLATFORMS=cpu``, or no GPU plugin installed) with at least
-    ``CPU_DEADLOCK_MIN_ENVS`` envs batched together and the user has not set ``PJRT_NPROC``. Returns the line
-    for the caller to print when it set it, else None. ``environ`` and ``gpu_plugin`` default to ``os.environ``
-    and ``gpu_plugin_installed()``.
+    when the run will be on the CPU (``JAX_PLATFORMS=cpu``, or no GPU plugin installed), the installed jaxlib is
+    older than ``CPU_DEADLOCK_FIXED_JAXLIB`` and the user has not set ``PJRT_NPROC``.
+
+    Returns the line it passes to ``log`` (default: print it) when it set the variable, else None. ``environ``,
+    ``gpu_plugin`` and ``jaxlib_version`` default to ``os.environ``, ``gpu_plugin_installed()`` and the installed
+    jaxlib's version. Called after the backend has started it changes nothing in this process (only in its
+    children).
     """
+    import importlib.metadata
     import os
 
     environ = os.environ if environ is None else environ
     platforms = environ.get("JAX_PLATFORMS", "")
     on_cpu = platforms.strip().lower() == "cpu" or (
         not platforms and not (gpu_plugin_installed() if gpu_plugin is None else gpu_plugin))
-    if not on_cpu or num_envs < CPU_DEADLOCK_MIN_ENVS or "PJRT_NPROC" in environ:
+    version = importlib.metadata.version("jaxlib") if jaxlib_version is None else jaxlib_version
+    release = tuple(int(part) for part in re.findall(r"\d+", version)[:2])
+    if not on_cpu or release >= CPU_DEADLOCK_FIXED_JAXLIB or "PJRT_NPROC" in environ:
         return None
     environ["PJRT_NPROC"] = "1"
-    return (f"CPU with {num_envs} envs in one batch: XLA's CPU pool gets one thread (PJRT_NPROC=1), as jaxlib "
-            "0.10.2 deadlocks two on batched Cholesky factorizations (README, known problem)")
+    note = (f"CPU run: XLA's CPU pool gets one thread (PJRT_NPROC=1), as jaxlib {version} can deadlock a larger "
+            "pool on batched Cholesky factorizations (README, known problem)")
+    if log is not None:
+        log(note)
+    return note
 
 
 class UsageError(argparse.ArgumentTypeError):

@@ -788,8 +788,7 @@ def _generate_command(args: argparse.Namespace) -> DemoSet:
     _check_new_file(args.out, args.overwrite)
     from mjx_irl.cli import avoid_cpu_cholesky_deadlock  # before anything starts JAX's backend
 
-    if note := avoid_cpu_cholesky_deadlock(batch_size):
-        print(note, flush=True)
+    avoid_cpu_cholesky_deadlock()
     _check_file(args.policy)
     try:
         params = policy.load_policy_npz(args.policy)

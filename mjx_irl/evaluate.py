@@ -271,8 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_irl.export import ExportError
 
     enable_compilation_cache()  # before the first compilation
-    if args.backend == "mjx" and (note := avoid_cpu_cholesky_deadlock(args.episodes)):  # one batch of episodes
-        print(note)
+    if args.backend == "mjx":
+        avoid_cpu_cholesky_deadlock()
 
     try:
         _policy_path(args.policy)

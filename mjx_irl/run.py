@@ -762,13 +762,6 @@ def _saved_run(args: argparse.Namespace) -> tuple[RunOptions, dict[str, Any]] | 
         raise UsageError(f"--resume: {error}") from None
 
 
-def _requested_env_batch(args: argparse.Namespace, saved: RunOptions | None) -> int:
-    """Envs a CPU run would batch together (members x envs), before any JAX backend starts: the options as
-    ``resolve_options`` resolves them on a CPU (only there does the count matter)."""
-    options = resolve_options(args, saved, "cpu")
-    return len(members_of(options)) * options.num_envs
-
-
 def _default_out(options: RunOptions) -> Path:
     return Path("runs") / f"{options.task}-{options.method}-{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -806,8 +799,7 @@ def prepare(args: argparse.Namespace) -> Prepared:
     started = time.perf_counter()
     saved_run = _saved_run(args)
     saved_options, saved_json = saved_run if saved_run is not None else (None, None)
-    if note := cli.avoid_cpu_cholesky_deadlock(_requested_env_batch(args, saved_options)):
-        print(note, flush=True)
+    cli.avoid_cpu_cholesky_deadlock()  # before jax.default_backend() starts the backend
     backend = jax.default_backend()
     options = resolve_options(args, saved_options, backend)
     demo_set = load_demo_set(options)

@@ -8,6 +8,7 @@ its script, so the subprocess tests see real exit statuses and stderr.
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import json
 import os
 import subprocess
@@ -319,29 +320,28 @@ def test_compilation_cache_folder_follows_the_environment(tmp_path):
     assert out == str(theirs)
 
 
-def test_avoid_cpu_cholesky_deadlock_sets_one_thread_only_for_big_cpu_batches():
+def test_avoid_cpu_cholesky_deadlock_sets_one_thread_for_cpu_runs_on_old_jaxlib_only():
+    lines = []
     env = {"JAX_PLATFORMS": "cpu"}
-    note = cli.avoid_cpu_cholesky_deadlock(cli.CPU_DEADLOCK_MIN_ENVS, env)
-    assert env["PJRT_NPROC"] == "1" and "PJRT_NPROC=1" in note and f"{cli.CPU_DEADLOCK_MIN_ENVS} envs" in note
-    env = {"JAX_PLATFORMS": "cpu"}
-    assert not cli.avoid_cpu_cholesky_deadlock(cli.CPU_DEADLOCK_MIN_ENVS - 1, env) and "PJRT_NPROC" not in env
+    note = cli.avoid_cpu_cholesky_deadlock(env, jaxlib_version="0.10.2", log=lines.append)
+    assert env["PJRT_NPROC"] == "1" and "PJRT_NPROC=1" in note and "jaxlib 0.10.2" in note and lines == [note]
     env = {"JAX_PLATFORMS": "cpu", "PJRT_NPROC": "2"}  # the user's choice stands
-    assert not cli.avoid_cpu_cholesky_deadlock(500, env) and env["PJRT_NPROC"] == "2"
+    assert not cli.avoid_cpu_cholesky_deadlock(env, jaxlib_version="0.10.2", log=lines.append)
+    assert env["PJRT_NPROC"] == "2" and len(lines) == 1
+    for version in ("0.11.0", "0.11.2", "1.0.0.dev20270101"):  # the fan-out runs inline there (cli.py)
+        env = {"JAX_PLATFORMS": "cpu"}
+        assert not cli.avoid_cpu_cholesky_deadlock(env, jaxlib_version=version) and "PJRT_NPROC" not in env
     env = {}  # a GPU machine: not the CPU's problem
-    assert not cli.avoid_cpu_cholesky_deadlock(500, env, gpu_plugin=True) and "PJRT_NPROC" not in env
-    assert cli.avoid_cpu_cholesky_deadlock(500, env, gpu_plugin=False) and env["PJRT_NPROC"] == "1"
+    assert not cli.avoid_cpu_cholesky_deadlock(env, gpu_plugin=True, jaxlib_version="0.10.2")
+    assert "PJRT_NPROC" not in env
+    assert cli.avoid_cpu_cholesky_deadlock(env, gpu_plugin=False, jaxlib_version="0.10.2", log=None)
+    assert env["PJRT_NPROC"] == "1"
     env = {"JAX_PLATFORMS": "cuda"}
-    assert not cli.avoid_cpu_cholesky_deadlock(500, env, gpu_plugin=False)
-
-
-def test_the_guard_starts_well_below_the_cholesky_splitting_onset_of_every_task():
-    """jaxlib splits (and can deadlock) a batch of f32[B, nv, nv] factorizations once B nv^2 > 2^16 (onsets measured
-    at n = 24, 30, 36: cli.py); the guard must start below every task's onset, with room for the race."""
-    from mjx_irl.envs.hand import reference_model
-
-    for task in ("hammer", "door", "pen", "relocate"):
-        onset = 2**16 / reference_model(task).nv ** 2  # relocate (nv 36): 50.6
-        assert cli.CPU_DEADLOCK_MIN_ENVS <= 0.7 * onset, (task, onset)
+    assert not cli.avoid_cpu_cholesky_deadlock(env, gpu_plugin=False, jaxlib_version="0.10.2")
+    # By default it reads the installed jaxlib's version (this machine's and CI's: 0.10.2, which needs it).
+    installed = tuple(int(part) for part in importlib.metadata.version("jaxlib").split(".")[:2])
+    applied = cli.avoid_cpu_cholesky_deadlock({"JAX_PLATFORMS": "cpu"}, log=None) is not None
+    assert applied == (installed < cli.CPU_DEADLOCK_FIXED_JAXLIB)
 
 
 # The reproduction of experiments/RESULTS.md ("batched Cholesky deadlock"): 4 independent batched Cholesky
@@ -350,7 +350,7 @@ def test_the_guard_starts_well_below_the_cholesky_splitting_onset_of_every_task(
 _CHOLESKY_BATCH_PROGRAM = """
 import os, sys, threading, time
 from mjx_irl import cli
-assert cli.avoid_cpu_cholesky_deadlock(200), "the guard did not apply"
+assert cli.avoid_cpu_cholesky_deadlock(log=None), "the guard did not apply"
 import jax, jax.numpy as jnp
 threading.Thread(target=lambda: (time.sleep(60), print("HANG", flush=True), os._exit(3)), daemon=True).start()
 a = jax.random.normal(jax.random.PRNGKey(0), (200, 30, 30))

@@ -413,12 +413,3 @@ def test_members_are_chunked_to_fit_the_free_device_memory(tmp_path, monkeypatch
     assert [(row["config"], row["seed"]) for row in rows] == [("default", 0), ("default", 1), ("default", 2)]
     assert len({row["return_original"] for row in rows}) == 3  # three different seeds, padding dropped
 
-
-def test_requested_env_batch_counts_members_times_envs_before_any_backend_starts():
-    parse = run.build_parser().parse_args
-    assert run._requested_env_batch(parse(["--task", "hammer"]), None) == run.presets.CPU_SMOKE.num_trajectories
-    assert run._requested_env_batch(parse(["--task", "hammer", "--preset", "paper"]), None) == 200
-    swept = parse(["--task", "hammer", "--num-envs", "30", "--seeds", "0-2", "--sweep", "omega=0,0.2"])
-    assert run._requested_env_batch(swept, None) == 3 * 2 * 30
-    saved = run.resolve_options(swept, None, "cpu")
-    assert run._requested_env_batch(parse(["--resume", "--out", "x"]), saved) == 180
