@@ -1,4 +1,4 @@
-"""The MPPI demonstrator (``mjx_irl/mppi.py``) and the demonstrations it made (``assets/demos/{relocate_mppi,pen}.npz``).
+"""The MPPI demonstrator (``mjx_irl/mppi.py``) and the demonstrations it made (``assets/demos/{relocate,pen}_mppi.npz``).
 
 The shipped demonstrations are checked against the reference env they were planned in: replaying their actions
 from ``reset(seed)`` must reproduce their observations, v0 rewards and goal flags, and our MJX env, reset to their
@@ -61,7 +61,7 @@ def test_a_few_planning_steps_bring_the_palm_to_the_ball():
 
 PLANNED = [("relocate", 200, [0, 12, 24]), ("pen", 100, [0, 12, 24])]
 # relocate's MPPI plans were its shipped demonstrations until 2026-12-17 (now: the distilled scripted controller's)
-PLANNED_FILES = {"relocate": "relocate_mppi.npz", "pen": "pen.npz"}
+PLANNED_FILES = {"relocate": "relocate_mppi.npz", "pen": "pen_mppi.npz"}
 
 
 @pytest.fixture(scope="module", params=[task for task, *_ in PLANNED])

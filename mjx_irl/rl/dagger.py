@@ -88,12 +88,12 @@ def dagger(task: str, make_expert: Callable[..., Any], *, config: DAggerConfig =
       the final policy and one record per fitted policy (rounds + 1): round, pairs, bc_loss, and the
       mean-action success rate on ``evaluation_episodes`` reference episodes (``evaluate.evaluate_reference``).
     """
-    from mjx_irl.envs import make
+    from mjx_irl.envs import env_class
     from mjx_irl.envs.reference import make_reference
     from mjx_irl.evaluate import evaluate_reference
     from mjx_irl.mppi import plan_episode
 
-    horizon = make(task).episode_length
+    horizon = env_class(task).episode_length
     expert_episodes = [plan_episode(task, seed, horizon, controller=make_expert)
                        for seed in range(config.initial_episodes)]
     observations = [e["observations"] for e in expert_episodes]
