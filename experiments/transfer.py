@@ -1,13 +1,17 @@
 """Policy transfer: evaluate one policy in the reference Gymnasium-Robotics env and in our MJX env.
 
     python experiments/transfer.py --task hammer --policy ../shared/reference/dapg_policies/hammer.npz \
-        [--episodes 50] [--backends mujoco,mjx] [--reference-option noslip_iterations=0] [--json results.json]
+        [--episodes 50] [--backends mujoco,mjx] [--reference-option noslip_iterations=0] [--reference-model ours] \
+        [--json results.json]
 
 The test that matters for the env port: a policy that solves a task in the reference env should solve it in ours
 at a similar rate (issue: target >= 90 % for the released DAPG hammer and door experts, which succeed 50/50 in the
 reference). Prints one line per backend and, with --json, writes both results. ``--reference-option NAME=VALUE``
 (repeatable) sets a field of the reference model's ``opt`` first, to probe what a transfer gap comes from (RESULTS.md:
-the MJX-trained door policy's gap is mostly the reference's noslip solver, which MJX lacks).
+the MJX-trained door policy's gap is mostly the reference's noslip solver, which MJX lacks). ``--reference-model``
+makes the reference env simulate another model in CPU MuJoCo (``planner_fidelity.MODELS``; ``ours``: our edited
+model, with the reference's solver iterations unless ``--reference-option`` sets them), to tell the model edits'
+share of a gap from MJX's own.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from pathlib import Path
 
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.evaluate import evaluate_mjx, evaluate_reference
+from planner_fidelity import MODELS, model_factory  # experiments/planner_fidelity.py
 
 
 def main() -> None:
@@ -29,6 +34,8 @@ def main() -> None:
     parser.add_argument("--backends", default="mujoco,mjx", help="comma-separated subset of mujoco,mjx")
     parser.add_argument("--reference-option", action="append", default=[], metavar="NAME=VALUE",
                         help="set the reference model's opt.NAME to VALUE (repeatable), e.g. noslip_iterations=0")
+    parser.add_argument("--reference-model", default="reference", choices=MODELS,
+                        help="the model the mujoco backend simulates (default: reference, the shipped one)")
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args()
     options = {}
@@ -47,10 +54,12 @@ def main() -> None:
     for backend in backends:
         if backend == "mujoco":
             try:
-                result = evaluate_reference(args.task, args.policy, args.episodes, args.seed, options)
+                result = evaluate_reference(args.task, args.policy, args.episodes, args.seed, options,
+                                            make_env=model_factory(args.reference_model, args.task))
             except ValueError as error:
                 parser.error(str(error))
             result["reference_options"] = options
+            result["reference_model"] = args.reference_model
         else:
             result = evaluate_mjx(args.task, args.policy, args.episodes, args.seed)
         result["policy"] = str(args.policy)

@@ -69,13 +69,14 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None)
 
 
 def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
-                       model_options: Mapping[str, float] | None = None) -> dict:
+                       model_options: Mapping[str, float] | None = None, make_env=None) -> dict:
     """The same on the reference CPU env, ``env.reset(seed=seed + i)`` for episode i. ``policy_path`` may also be
     the ``PolicyParams`` themselves (DAgger evaluates its rounds' policies so).
 
-    ``model_options``: fields of the reference model's ``opt`` to set first, for sim-to-sim probes (e.g.
+    ``model_options``: fields of the simulated model's ``opt`` to set first, for sim-to-sim probes (e.g.
     ``{"noslip_iterations": 0}``: the reference without the noslip solver, which MJX lacks). An unknown name
-    raises ValueError.
+    raises ValueError. ``make_env``: task -> the reference env to run (default ``make_reference``), e.g. one
+    simulating our edited model (``experiments/planner_fidelity.model_factory``).
     """
     import jax
 
@@ -85,7 +86,7 @@ def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
     from mjx_irl.rl.rollout import success_min_steps
 
     horizon = env_class(task).episode_length  # no MJX model built: DAgger calls this every round
-    ref = make_reference(task)
+    ref = (make_env or make_reference)(task)
     for name, value in (model_options or {}).items():
         current = getattr(ref.model.opt, name, None) if not name.startswith("_") else None
         if not isinstance(current, (int, float)):

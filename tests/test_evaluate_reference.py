@@ -1,6 +1,7 @@
 """The reference env's sim-to-sim probes: ``evaluate.evaluate_reference``'s model options
 (``experiments/transfer.py``) and ``reference.use_model`` (``experiments/planner_fidelity.py``)."""
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,8 @@ from mjx_irl.envs.reference import make_reference, use_model
 from mjx_irl.evaluate import evaluate_reference
 
 DOOR_EXPERT = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dapg_policies" / "door.npz"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+from planner_fidelity import model_factory  # noqa: E402  (experiments/transfer.py --reference-model)
 
 
 def test_a_reference_option_changes_the_simulation_and_a_wrong_name_is_refused():
@@ -46,3 +49,17 @@ def test_use_model_runs_the_reference_code_on_the_given_model():
     swapped = _random_steps(ours)
     assert swapped.shape == shipped.shape and not np.array_equal(swapped, shipped)
     np.testing.assert_allclose(swapped[:45], shipped[:45], atol=1e-6)  # the same reset (seeded), before any step
+
+
+def test_make_env_picks_the_simulated_model_and_the_options_act_on_it():
+    # Two routes to the reference without noslip must give the same episodes, bit for bit.
+    by_option = evaluate_reference("door", DOOR_EXPERT, episodes=1, model_options={"noslip_iterations": 0})
+    by_model = evaluate_reference("door", DOOR_EXPERT, episodes=1,
+                                  make_env=model_factory("reference-no-noslip", "door"))
+    assert by_model["return_mean"] == by_option["return_mean"]
+    # Our edited model with the reference's 20 solver iterations, then with MJX's 4 (an option on the swapped
+    # model): both other physics than the shipped model's without noslip.
+    ours = evaluate_reference("door", DOOR_EXPERT, episodes=1, make_env=model_factory("ours", "door"))
+    ours_4 = evaluate_reference("door", DOOR_EXPERT, episodes=1, model_options={"iterations": 4},
+                                make_env=model_factory("ours", "door"))
+    assert len({by_option["return_mean"], ours["return_mean"], ours_4["return_mean"]}) == 3
