@@ -62,7 +62,8 @@ def enable_compilation_cache() -> str:
 # 25-episode pen rollout hung (2026-12-17), far below the onset a bare Cholesky batch shows (B n^2 > 2^16). A
 # one-thread pool cannot deadlock, and on 2 cores it is no slower (cpu-smoke hammer: 9.7 s per iteration against
 # 11.4 s with two threads, 2026-12-17). jaxlib 0.11 runs the parts inline in open-source builds (jax-ml/jax PR
-# #39383; not verified here: this machine has 0.10.2 only).
+# #39383): the reproduction that hangs here on 0.10.2 finished on jaxlib 0.11.2's CPU backend, two cores, no
+# PJRT_NPROC (H200 host, 2026-12-17; experiments/RESULTS.md).
 CPU_DEADLOCK_FIXED_JAXLIB = (0, 11)
 
 
@@ -274,6 +275,22 @@ def validate_omega(value: str | float) -> float:
     if not 0.0 <= omega < 1.0:
         raise UsageError(f"omega (noise-sample ratio) must be in [0, 1), got {value}")
     return omega
+
+
+def validate_demo_weight(value: str | float) -> float:
+    """DAPG's initial demonstration weight lambda0, checked to be >= 0 (usable as argparse ``type``)."""
+    weight = _parse_float(value, "demo weight") if isinstance(value, str) else float(value)
+    if not weight >= 0.0:
+        raise UsageError(f"demo weight (DAPG lambda0) must be >= 0, got {value}")
+    return weight
+
+
+def validate_demo_weight_decay(value: str | float) -> float:
+    """DAPG's per-iteration decay lambda1 of the demonstration weight, checked to lie in (0, 1]."""
+    decay = _parse_float(value, "demo weight decay") if isinstance(value, str) else float(value)
+    if not 0.0 < decay <= 1.0:
+        raise UsageError(f"demo weight decay (DAPG lambda1) must be in (0, 1], got {value}")
+    return decay
 
 
 def parse_sweep(

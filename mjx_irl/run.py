@@ -60,6 +60,7 @@ from mjx_irl.export import ExportError
 from mjx_irl.envs import TASKS as ADROIT_TASKS
 from mjx_irl.irl.config import METHODS as IRL_METHODS
 from mjx_irl.irl.config import IRLConfig, IRLHyperparams
+from mjx_irl.rl.npg import DAPGConfig
 
 PROG = "python -m mjx_irl.run"
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -112,6 +113,7 @@ class RunOptions:
       demos: absolute path of the demonstrations, None for none (npg).
       fixed_reward: absolute path of a reward export to train on, None to learn or use the env's.
       cone: the MJX contacts' friction cone (``SimConfig.cone``).
+      demo_weight, demo_weight_decay: DAPG's lambda0 and lambda1 (``DAPGConfig``), None for its defaults.
     """
 
     task: str
@@ -129,6 +131,8 @@ class RunOptions:
     demos: str | None = None
     fixed_reward: str | None = None
     cone: str = "pyramidal"  # runs before 2026-12-15 have no such entry in config.json: pyramidal
+    demo_weight: float | None = None  # runs before 2026-12-17 have neither entry: DAPGConfig's defaults
+    demo_weight_decay: float | None = None
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunOptions:
@@ -246,6 +250,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="friction cone of the MJX contacts. Default pyramidal (as shipped); elliptic (the hand "
              "self-collisions become near-frictionless condim 3) stands in for the reference's noslip, which MJX "
              "lacks (experiments/RESULTS.md, door transfer)")
+    add("--demo-weight", type=cli.validate_demo_weight, metavar="LAMBDA0",
+        help=f"dapg: weight of the demonstrations in the policy gradient at iteration 0, lambda0 (>= 0). Default "
+             f"{DAPGConfig.lambda0} (DAPG paper; the IRL authors' code and hand_dapg dapg.txt: 0.01)")
+    add("--demo-weight-decay", type=cli.validate_demo_weight_decay, metavar="LAMBDA1",
+        help=f"dapg: the weight at iteration k is lambda0 * lambda1^k, lambda1 in (0, 1]. Default "
+             f"{DAPGConfig.lambda1} (DAPG paper; the IRL authors' code: 0.99)")
     add("--seed", type=int, help=f"PRNG seed. Default {train.TrainConfig.seed} (hand_dapg dapg.txt)")
     add("--seeds", type=cli.parse_seeds,
         help="train several seeds at once, vmapped, e.g. 0-4 or 0,2,5 (replaces --seed)")
@@ -334,6 +344,8 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
              "plain airl sees the whole observation; AIRL with the reward-input mask is --method ours-no-noise")
     _rejects(fixed_reward is not None and irl,
              f"--fixed-reward trains on a frozen reward with npg or dapg; method {method} learns its own")
+    _rejects(method != "dapg" and ("demo_weight" in flags or "demo_weight_decay" in flags),
+             f"--demo-weight and --demo-weight-decay apply to method dapg, not {method}")
     demos = flags.get("demos")
     if demos is None and method != "npg":
         shipped = SHIPPED_DEMOS_DIR / f"{task}.npz"
@@ -356,6 +368,8 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         demos=demos,
         cone=flags.get("cone", "pyramidal"),
         fixed_reward=fixed_reward,
+        demo_weight=flags.get("demo_weight"),
+        demo_weight_decay=flags.get("demo_weight_decay"),
     )
 
 
@@ -400,6 +414,11 @@ def train_config_of(options: RunOptions) -> train.TrainConfig:
     )
     if options.method in IRL_METHODS:
         fields["irl"] = irl_config_of(options)
+    default = DAPGConfig()
+    fields["dapg"] = DAPGConfig(
+        lambda0=default.lambda0 if options.demo_weight is None else options.demo_weight,
+        lambda1=default.lambda1 if options.demo_weight_decay is None else options.demo_weight_decay,
+    )
     return train.TrainConfig(**fields)
 
 

@@ -88,13 +88,14 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
     text = " ".join(out.split())
     for flag in ("--task", "--method", "--beta", "--omega", "--mask", "--seed", "--seeds", "--iterations",
                  "--num-envs", "--demos", "--out", "--resume", "--overwrite", "--checkpoint-every",
-                 "--fixed-reward", "--sweep", "--preset", "--sweep-chunk"):
+                 "--fixed-reward", "--sweep", "--preset", "--sweep-chunk", "--demo-weight", "--demo-weight-decay"):
         assert flag in text, flag
     # the defaults, with where they come from
     for fragment in ("Default 0.0 (authors' code, IRL.yaml normalization_lr)", "Default 0.2 (Orbik et al.",
                      "Default 123 (hand_dapg dapg.txt)", "ours (default; Orbik et al. 2021",
                      "Default assets/demos/<task>.npz", "Default runs/<task>-<method>-<YYYYmmdd-HHMMSS>",
-                     "200 trajectories/iteration and 200 iterations", "paper on a GPU, else cpu-smoke"):
+                     "200 trajectories/iteration and 200 iterations", "paper on a GPU, else cpu-smoke",
+                     "Default 0.1 (DAPG paper; the IRL authors' code", "Default 0.95 (DAPG paper"):
         assert fragment in text, fragment
     assert "point_mass" not in text and "sleep" not in text  # the test hooks stay hidden
 
@@ -112,6 +113,25 @@ def test_cone_flag_reaches_the_env_and_old_configs_read_as_pyramidal():
     assert default.cone == "pyramidal"
     stored = runlog.config_to_json(default)
     del stored["cone"]  # a config.json written before the flag existed
+    assert run.RunOptions.from_json(stored) == default
+
+
+def test_demo_weight_flags_reach_the_dapg_config_and_old_configs_keep_its_defaults():
+    from mjx_irl.rl.npg import DAPGConfig, dapg_demo_weight
+
+    parser = run.build_parser()
+    argv = ["--task", "relocate", "--method", "dapg"]
+    options = run.resolve_options(parser.parse_args(argv + ["--demo-weight", "0.01", "--demo-weight-decay", "0.99"]),
+                                  None, "cpu")
+    config = run.train_config_of(options).dapg
+    assert (config.lambda0, config.lambda1) == (0.01, 0.99)  # the IRL authors' values
+    assert float(dapg_demo_weight(config, 100)) == pytest.approx(0.01 * 0.99**100, rel=1e-5)
+    only_decay = run.resolve_options(parser.parse_args(argv + ["--demo-weight-decay", "1"]), None, "cpu")
+    assert run.train_config_of(only_decay).dapg == DAPGConfig(lambda0=DAPGConfig.lambda0, lambda1=1.0)
+    default = run.resolve_options(parser.parse_args(argv), None, "cpu")
+    assert run.train_config_of(default).dapg == DAPGConfig()
+    stored = runlog.config_to_json(default)
+    del stored["demo_weight"], stored["demo_weight_decay"]  # a config.json written before the flags existed
     assert run.RunOptions.from_json(stored) == default
 
 
@@ -191,6 +211,10 @@ BAD_INPUT = [
     ("omega without noise", ["--task", "door", "--method", "airl", "--omega", "0.1"], ["method ours only"]),
     ("mask on airl", ["--task", "door", "--method", "airl", "--mask"], ["--method ours-no-noise"]),
     ("beta on npg", ["--task", "door", "--method", "npg", "--beta", "0.1"], ["not npg"]),
+    ("demo weight negative", ["--task", "door", "--method", "dapg", "--demo-weight", "-0.1"], ["must be >= 0"]),
+    ("demo weight decay 0", ["--task", "door", "--method", "dapg", "--demo-weight-decay", "0"], ["in (0, 1]"]),
+    ("demo weight decay nan", ["--task", "door", "--method", "dapg", "--demo-weight-decay", "nan"], ["not finite"]),
+    ("demo weight on ours", ["--task", "door", "--demo-weight", "0.01"], ["apply to method dapg, not ours"]),
     ("zero iterations", ["--task", "door", "--iterations", "0"], ["--iterations", "at least 1"]),
     ("no task", [], ["--task is required"]),
     ("resume without out", ["--task", "door", "--resume"], ["--resume needs --out"]),
