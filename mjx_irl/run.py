@@ -738,11 +738,11 @@ def report(run_dir: runlog.RunDir, config: RunConfig, table: list[dict[str, Any]
     lines = []
     final = _final_rows(run_dir)
     if table is not None:
-        lines.append(f"after {final[0]['iteration'] + 1} iterations, mean ± std over seeds:")
+        lines.append(f"after {runlog.iterations(final[0]['iteration'] + 1)}, mean ± std over seeds:")
         lines += (run_dir.plots_dir / "summary.md").read_text(encoding="utf-8").splitlines()
     elif final:
         row = final[0]
-        lines.append(f"after {row['iteration'] + 1} iterations: success rate {row.get(SUCCESS_KEY, math.nan):.3f}, "
+        lines.append(f"after {runlog.iterations(row['iteration'] + 1)}: success rate {row.get(SUCCESS_KEY, math.nan):.3f}, "
                      f"original-reward return {row.get(RETURN_KEY, math.nan):.2f}")
     timing = runlog.timing_summary(run_dir)
     if timing is not None:

@@ -682,9 +682,14 @@ def timing_summary(run_dir: RunDir) -> str | None:
             f"{session['setup_seconds']:.0f} s")
     if seconds:
         per_iteration = sum(seconds) / len(seconds)
-        text += (f"; {len(seconds)} iterations at {per_iteration:.2f} s each, "
+        text += (f"; {iterations(len(seconds))} at {per_iteration:.2f} s each, "
                  f"{session['env_steps_per_iteration'] / per_iteration:,.0f} env steps/s")
     return text + ")"
+
+
+def iterations(count: int) -> str:
+    """``"1 iteration"``, ``"20 iterations"``: for the lines a run prints."""
+    return f"{count} iteration" + ("" if count == 1 else "s")
 
 
 class Progress:
@@ -738,11 +743,14 @@ class Progress:
             self._start = (now, completed)
         elapsed, done_since_start = now - self._start[0], completed - self._start[1]
         iterations_per_second = done_since_start / elapsed if elapsed > 0 and done_since_start > 0 else math.nan
-        fields = {"env_steps/s": f"{iterations_per_second * self._steps_per_iteration:.3g}"}
+        # The first update has no rate yet (its iteration included the compilation): "n/a", not "nan".
+        rate = iterations_per_second * self._steps_per_iteration
+        fields = {"env_steps/s": f"{rate:.3g}" if math.isfinite(rate) else "n/a"}
         for display, name in self._display_keys.items():
             if name in metrics:
                 fields[display] = _format_number(metrics[name])
-        fields["ETA"] = _format_duration((self._total - completed) / iterations_per_second)
+        remaining = self._total - completed
+        fields["ETA"] = _format_duration(remaining / iterations_per_second if remaining > 0 else 0.0)
         return fields
 
     def update(self, completed_iterations: int, metrics: Mapping[str, Any]) -> None:

@@ -393,7 +393,7 @@ def test_real_hammer_run_and_resume_through_the_cli(tmp_path):
                            cwd=tmp_path, timeout=900)
     assert first.returncode == 0, first.stderr[-3000:]
     assert "no GPU (JAX backend: cpu): using the cpu-smoke preset" in first.stdout
-    assert "after 1 iterations: success rate" in first.stdout and "original-reward return" in first.stdout
+    assert "after 1 iteration: success rate" in first.stdout and "original-reward return" in first.stdout
     assert f"wrote {out}" in first.stdout
 
     config = json.loads((out / "config.json").read_text())

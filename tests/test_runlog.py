@@ -395,6 +395,10 @@ def test_timing_record_keeps_sessions_and_the_summary_reads_the_last(tmp_path):
     run_dir.timing_json.write_text(json.dumps({"sessions": sessions}))
     assert runlog.timing_summary(run_dir) == (
         "wall time 0:00:07 (setup and compilation 3 s; 2 iterations at 2.00 s each, 500 env steps/s)")
+    sessions[-1]["iteration_seconds"] = [4.0]
+    run_dir.timing_json.write_text(json.dumps({"sessions": sessions}))
+    assert runlog.timing_summary(run_dir) == (
+        "wall time 0:00:07 (setup and compilation 3 s; 1 iteration at 4.00 s each, 250 env steps/s)")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -422,6 +426,14 @@ def test_progress_plain_lines_when_not_a_terminal():
         "iteration 4/6 | env_steps/s 500 | success 0.5 | disc_loss 0.693 | ETA 0:00:04",
         "iteration 6/6 | env_steps/s 600 | success 0.5 | disc_loss 0.693 | ETA 0:00:00",
     ]
+
+
+def test_progress_of_a_one_iteration_run_has_no_rate_yet():
+    stream = io.StringIO()
+    progress = runlog.Progress(1, env_steps_per_iteration=1000, stream=stream, clock=_Clock([3.0]))
+    progress.update(1, {"success_rate": 0.75})
+    progress.close()
+    assert stream.getvalue().splitlines() == ["iteration 1/1 | env_steps/s n/a | success 0.75 | ETA 0:00:00"]
 
 
 def test_progress_bar_on_a_terminal():
