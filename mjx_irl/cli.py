@@ -258,12 +258,17 @@ def _parse_float(text: str, what: str) -> float:
     return value
 
 
+def _bounded_float(value: str | float, name: str, meaning: str, bound: str, within: Callable[[float], bool]) -> float:
+    """``value`` as a float (parsed if a string), else UsageError "NAME (MEANING) must be BOUND, got VALUE"."""
+    number = _parse_float(value, name) if isinstance(value, str) else float(value)
+    if not within(number):  # a NaN fails every comparison, so it is rejected too
+        raise UsageError(f"{name} ({meaning}) must be {bound}, got {value}")
+    return number
+
+
 def validate_beta(value: str | float) -> float:
     """The reward-normalisation step beta, checked to lie in [0, 1] (usable as argparse ``type``)."""
-    beta = _parse_float(value, "beta") if isinstance(value, str) else float(value)
-    if not 0.0 <= beta <= 1.0:  # also rejects NaN
-        raise UsageError(f"beta (reward-normalisation step) must be in [0, 1], got {value}")
-    return beta
+    return _bounded_float(value, "beta", "reward-normalisation step", "in [0, 1]", lambda beta: 0.0 <= beta <= 1.0)
 
 
 def validate_omega(value: str | float) -> float:
@@ -271,26 +276,17 @@ def validate_omega(value: str | float) -> float:
 
     omega = 1 would leave no policy samples for the discriminator, hence the open upper end.
     """
-    omega = _parse_float(value, "omega") if isinstance(value, str) else float(value)
-    if not 0.0 <= omega < 1.0:
-        raise UsageError(f"omega (noise-sample ratio) must be in [0, 1), got {value}")
-    return omega
+    return _bounded_float(value, "omega", "noise-sample ratio", "in [0, 1)", lambda omega: 0.0 <= omega < 1.0)
 
 
 def validate_demo_weight(value: str | float) -> float:
     """DAPG's initial demonstration weight lambda0, checked to be >= 0 (usable as argparse ``type``)."""
-    weight = _parse_float(value, "demo weight") if isinstance(value, str) else float(value)
-    if not weight >= 0.0:
-        raise UsageError(f"demo weight (DAPG lambda0) must be >= 0, got {value}")
-    return weight
+    return _bounded_float(value, "demo weight", "DAPG lambda0", ">= 0", lambda weight: weight >= 0.0)
 
 
 def validate_demo_weight_decay(value: str | float) -> float:
     """DAPG's per-iteration decay lambda1 of the demonstration weight, checked to lie in (0, 1]."""
-    decay = _parse_float(value, "demo weight decay") if isinstance(value, str) else float(value)
-    if not 0.0 < decay <= 1.0:
-        raise UsageError(f"demo weight decay (DAPG lambda1) must be in (0, 1], got {value}")
-    return decay
+    return _bounded_float(value, "demo weight decay", "DAPG lambda1", "in (0, 1]", lambda decay: 0.0 < decay <= 1.0)
 
 
 def parse_sweep(

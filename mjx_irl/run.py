@@ -414,11 +414,8 @@ def train_config_of(options: RunOptions) -> train.TrainConfig:
     )
     if options.method in IRL_METHODS:
         fields["irl"] = irl_config_of(options)
-    default = DAPGConfig()
-    fields["dapg"] = DAPGConfig(
-        lambda0=default.lambda0 if options.demo_weight is None else options.demo_weight,
-        lambda1=default.lambda1 if options.demo_weight_decay is None else options.demo_weight_decay,
-    )
+    dapg = {"lambda0": options.demo_weight, "lambda1": options.demo_weight_decay}
+    fields["dapg"] = DAPGConfig(**{name: value for name, value in dapg.items() if value is not None})
     return train.TrainConfig(**fields)
 
 
