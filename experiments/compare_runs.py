@@ -11,7 +11,8 @@ contributes one curve per configuration, labelled ``<label>/<configuration>``. W
 * ``DIR/table.md``: per run the seeds, iterations logged, final success and original return (mean +/- std over
   seeds of each seed's last iteration), the maximum original return (mean +/- std over seeds of each seed's best
   iteration, the statistic of the paper's Table I), and the first iteration at which the mean success over
-  seeds reaches ``--target-success`` (the DAPG paper's 90 %).
+  seeds reaches ``--target-success`` (the DAPG paper's 90 %); where every run logged mean-action episodes
+  (``--eval-episodes``), also their final success (``eval_success_rate``), plotted as well.
 
 Existing outputs are kept unless ``--overwrite`` is given.
 """
@@ -28,6 +29,7 @@ from mjx_irl import runlog
 from mjx_irl.run import load_run_config
 
 KEYS = ("success_rate", "return_original")
+EVAL_KEY = "eval_success_rate"  # runs since 2026-12-17 (eighth session) log it when --eval-episodes > 0
 
 
 def run_label(run_dir: Path) -> str:
@@ -85,24 +87,28 @@ def main(argv: list[str] | None = None) -> int:
     if existing and not args.overwrite:
         parser.exit(2, f"error: {', '.join(existing)} exist; pass --overwrite to replace them\n")
 
+    evaluated = all(any(EVAL_KEY in row for row in rows) for rows in run_rows)
+    keys = (*KEYS, EVAL_KEY) if evaluated else KEYS
     with tempfile.TemporaryDirectory() as folder:
         paths, names = relabelled_metrics(run_rows, labels, Path(folder))
-        curves = runlog.plot_sweep(paths, png, KEYS, title=args.title)
-        final = {row["configuration"]: row for row in runlog.summary_table(paths, Path(folder) / "final.csv", KEYS)}
+        curves = runlog.plot_sweep(paths, png, keys, title=args.title)
+        final = {row["configuration"]: row for row in runlog.summary_table(paths, Path(folder) / "final.csv", keys)}
         best = {row["configuration"]: row
                 for row in runlog.summary_table(paths, Path(folder) / "best.csv", ["return_original"], score="max")}
+    eval_header, eval_rule = (" final success, mean actions |", "---:|") if evaluated else ("", "")
     lines = [
-        f"| run | seeds | iterations | final success | final original return | max original return | "
+        f"| run | seeds | iterations | final success |{eval_header} final original return | max original return | "
         f"first iteration at {args.target_success:.0%} success |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        f"|---|---:|---:|---:|{eval_rule}---:|---:|---:|",
     ]
     for label in names:
         last, top, success = final[label], best[label], curves["success_rate"][label]
         iterations = int(success.iterations[-1]) + 1
         reached = first_iteration_reaching(success, args.target_success)
+        eval_cell = f" {last[EVAL_KEY + '_mean']:.3f} ± {last[EVAL_KEY + '_std']:.3f} |" if evaluated else ""
         lines.append(
             f"| {label} | {last['n_seeds']} | {iterations} | {last['success_rate_mean']:.3f} ± "
-            f"{last['success_rate_std']:.3f} | {last['return_original_mean']:.1f} ± {last['return_original_std']:.1f} "
+            f"{last['success_rate_std']:.3f} |{eval_cell} {last['return_original_mean']:.1f} ± {last['return_original_std']:.1f} "
             f"| {top['return_original_mean']:.1f} ± {top['return_original_std']:.1f} | "
             f"{reached if reached is not None else 'not reached'} |")
     table_md.write_text("\n".join(lines) + "\n", encoding="utf-8")

@@ -31,6 +31,7 @@ class Preset:
       num_trajectories: episodes collected per iteration (one per parallel env).
       irl_iterations: training iterations of the IRL methods (ours, ours-no-noise, airl, gail).
       rl_iterations: training iterations of the forward-RL methods (dapg, npg).
+      evaluation_episodes: mean-action episodes per iteration beside the sampled ones (``--eval-episodes``).
       checkpoint_every: iterations between checkpoints (one is also written at the end).
     """
 
@@ -39,6 +40,7 @@ class Preset:
     irl_iterations: int
     rl_iterations: int
     checkpoint_every: int
+    evaluation_episodes: int
 
     def iterations(self, method: str) -> int:
         """The preset's iteration count for ``method``."""
@@ -51,6 +53,7 @@ PAPER = Preset(
     irl_iterations=200,  # [Orbik code] IRL.yaml train.steps: 200
     rl_iterations=100,  # [Orbik code] default.yaml train.steps: 100 (hand_dapg dapg.txt rl_num_iter)
     checkpoint_every=15,  # [Orbik code] default.yaml train.save_freq: 15
+    evaluation_episodes=25,  # hand_dapg dapg/examples/dapg.txt eval_rollouts: 25 (mean actions, every iteration)
 )
 
 GPU = Preset(
@@ -61,6 +64,7 @@ GPU = Preset(
     irl_iterations=200,  # as PAPER: [Orbik code] IRL.yaml train.steps
     rl_iterations=100,  # as PAPER: [Orbik code] default.yaml train.steps
     checkpoint_every=15,  # as PAPER: [Orbik code] default.yaml train.save_freq
+    evaluation_episodes=25,  # as PAPER: hand_dapg dapg.txt eval_rollouts
 )
 
 CPU_SMOKE = Preset(
@@ -72,6 +76,7 @@ CPU_SMOKE = Preset(
     irl_iterations=10,  # ours: see num_trajectories
     rl_iterations=10,  # ours: see num_trajectories
     checkpoint_every=5,  # ours: exercises a mid-run checkpoint and the final one
+    evaluation_episodes=0,  # ours: 25 would add 6x the sampled envs' simulation to every iteration
 )
 
 PRESETS: dict[str, Preset] = {preset.name: preset for preset in (PAPER, GPU, CPU_SMOKE)}

@@ -72,9 +72,13 @@ SWEEPABLE = {"beta": cli.validate_beta, "omega": cli.validate_omega}
 # Metrics the final report, the progress line and the sweep table show.
 SUCCESS_KEY = "success_rate"
 RETURN_KEY = "return_original"
+EVAL_SUCCESS_KEY = "eval_success_rate"  # of the mean-action episodes (--eval-episodes)
+EVAL_RETURN_KEY = "eval_return_original"
 PLOT_KEYS = (
     SUCCESS_KEY,
+    EVAL_SUCCESS_KEY,
     RETURN_KEY,
+    EVAL_RETURN_KEY,
     "return_learned",
     "discriminator_loss",
     "discriminator_accuracy_expert",
@@ -85,8 +89,10 @@ PLOT_KEYS = (
     "policy_kl",
     "value_loss",
 )
-PROGRESS_KEYS = {"success": SUCCESS_KEY, "return": RETURN_KEY, "disc_loss": "discriminator_loss"}
-RL_PROGRESS_KEYS = {"success": SUCCESS_KEY, "return": RETURN_KEY, "kl": "policy_kl"}  # dapg/npg: no discriminator
+PROGRESS_KEYS = {"success": SUCCESS_KEY, "eval_success": EVAL_SUCCESS_KEY, "return": RETURN_KEY,
+                 "disc_loss": "discriminator_loss"}
+RL_PROGRESS_KEYS = {"success": SUCCESS_KEY, "eval_success": EVAL_SUCCESS_KEY, "return": RETURN_KEY,
+                    "kl": "policy_kl"}  # dapg/npg: no discriminator
 # Iteration counters the trainer reports; the metrics files have their own ``iteration`` column.
 _DROPPED_METRICS = ("iteration",)
 # The fraction of free device memory a chunk of members may plan to use (headroom for fragmentation).
@@ -114,6 +120,7 @@ class RunOptions:
       fixed_reward: absolute path of a reward export to train on, None to learn or use the env's.
       cone: the MJX contacts' friction cone (``SimConfig.cone``).
       demo_weight, demo_weight_decay: DAPG's lambda0 and lambda1 (``DAPGConfig``), None for its defaults.
+      evaluation_episodes: mean-action episodes per iteration and member (``TrainConfig.evaluation_episodes``).
     """
 
     task: str
@@ -133,6 +140,7 @@ class RunOptions:
     cone: str = "pyramidal"  # runs before 2026-12-15 have no such entry in config.json: pyramidal
     demo_weight: float | None = None  # runs before 2026-12-17 have neither entry: DAPGConfig's defaults
     demo_weight_decay: float | None = None
+    evaluation_episodes: int = 0  # runs before 2026-12-17's eighth session have no entry: none
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunOptions:
@@ -186,14 +194,22 @@ class RunConfig:
 RESUME_MAY_CHANGE = ("iterations", "checkpoint_every")
 
 
-def _positive_int(text: str) -> int:
+def _int_at_least(text: str, minimum: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise UsageError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise UsageError(f"must be at least 1, got {value}")
+    if value < minimum:
+        raise UsageError(f"must be at least {minimum}, got {value}")
     return value
+
+
+def _positive_int(text: str) -> int:
+    return _int_at_least(text, 1)
+
+
+def _nonnegative_int(text: str) -> int:
+    return _int_at_least(text, 0)
 
 
 def _task(text: str) -> str:
@@ -256,6 +272,11 @@ def build_parser() -> argparse.ArgumentParser:
     add("--demo-weight-decay", type=cli.validate_demo_weight_decay, metavar="LAMBDA1",
         help=f"dapg: the weight at iteration k is lambda0 * lambda1^k, lambda1 in (0, 1]. Default "
              f"{DAPGConfig.lambda1} (DAPG paper; the IRL authors' code: 0.99)")
+    add("--eval-episodes", dest="evaluation_episodes", type=_nonnegative_int, metavar="N",
+        help="episodes per iteration and member run with the mean action beside the sampled ones, for the "
+             "eval_success_rate / eval_return_original curves (the policy as exported; no update uses them). "
+             f"Default: the preset's ({paper.evaluation_episodes} for paper, hand_dapg dapg.txt eval_rollouts; "
+             f"{smoke.evaluation_episodes} for cpu-smoke); 0 = none")
     add("--seed", type=int, help=f"PRNG seed. Default {train.TrainConfig.seed} (hand_dapg dapg.txt)")
     add("--seeds", type=cli.parse_seeds,
         help="train several seeds at once, vmapped, e.g. 0-4 or 0,2,5 (replaces --seed)")
@@ -370,6 +391,7 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         fixed_reward=fixed_reward,
         demo_weight=flags.get("demo_weight"),
         demo_weight_decay=flags.get("demo_weight_decay"),
+        evaluation_episodes=flags.get("evaluation_episodes", preset.evaluation_episodes),
     )
 
 
@@ -409,6 +431,7 @@ def train_config_of(options: RunOptions) -> train.TrainConfig:
         task=options.task,
         method=options.method,
         num_trajectories=options.num_envs,
+        evaluation_episodes=options.evaluation_episodes,
         iterations=options.iterations,
         seed=options.seeds[0],
     )
@@ -725,7 +748,7 @@ def write_plots(run_dir: runlog.RunDir, config: RunConfig) -> list[dict[str, Any
         runlog.plot_curves(run_dir.metrics_jsonl, run_dir.plots_dir / "curves.png", keys, title=title)
         return None
     runlog.plot_sweep(run_dir.metrics_jsonl, run_dir.plots_dir / "sweep.png", keys, title=title)
-    table_keys = [key for key in (SUCCESS_KEY, RETURN_KEY) if key in keys]
+    table_keys = [key for key in (SUCCESS_KEY, EVAL_SUCCESS_KEY, RETURN_KEY) if key in keys]
     runlog.summary_table(run_dir.metrics_jsonl, run_dir.plots_dir / "summary.csv", table_keys)
     return runlog.summary_table(run_dir.metrics_jsonl, run_dir.plots_dir / "summary.md", table_keys)
 
@@ -739,8 +762,9 @@ def report(run_dir: runlog.RunDir, config: RunConfig, table: list[dict[str, Any]
         lines += (run_dir.plots_dir / "summary.md").read_text(encoding="utf-8").splitlines()
     elif final:
         row = final[0]
-        lines.append(f"after {runlog.iterations(row['iteration'] + 1)}: success rate {row.get(SUCCESS_KEY, math.nan):.3f}, "
-                     f"original-reward return {row.get(RETURN_KEY, math.nan):.2f}")
+        mean_action = (f" ({row[EVAL_SUCCESS_KEY]:.3f} with mean actions)" if EVAL_SUCCESS_KEY in row else "")
+        lines.append(f"after {runlog.iterations(row['iteration'] + 1)}: success rate {row.get(SUCCESS_KEY, math.nan):.3f}"
+                     f"{mean_action}, original-reward return {row.get(RETURN_KEY, math.nan):.2f}")
     timing = runlog.timing_summary(run_dir)
     if timing is not None:
         lines.append(timing)
@@ -829,9 +853,11 @@ def prepare(args: argparse.Namespace) -> Prepared:
     single_run_split = devices > 1 and len(members_of(options)) == 1  # split the env batch instead of members
     split_members = devices > 1 and not single_run_split
     if single_run_split:
-        _rejects(options.num_envs % devices != 0,
-                 f"--devices {devices}: a single run splits its {options.num_envs} envs over the devices; "
-                 f"give --num-envs as a multiple of {devices}")
+        batch = options.num_envs + options.evaluation_episodes
+        _rejects(batch % devices != 0,
+                 f"--devices {devices}: a single run splits its {batch} envs ({options.num_envs} --num-envs + "
+                 f"{options.evaluation_episodes} --eval-episodes) over the devices; give a sum that is a multiple "
+                 f"of {devices}")
         mesh = parallel.env_mesh(devices)
     trainer = build_trainer(options, demo_set, fixed_reward, chunk,
                             env_sharding=parallel.env_batch_sharding(mesh) if single_run_split else None)

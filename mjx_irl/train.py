@@ -1,8 +1,10 @@
 """One jittable training iteration for every method, built from pure stages.
 
 ``train_step`` = collect_stage -> reward stage -> advantage_stage -> value_stage -> policy_stage, with
-metrics from rollout_metrics. As in mjrl (``batch_reinforce``), advantages use the value function of
-before this iteration's fit. The reward stage decides what the policy optimises:
+metrics from rollout_metrics (and, with ``evaluation_episodes``, evaluation_metrics of mean-action episodes
+collected in the same batch and used by no stage, as hand_dapg's per-iteration evaluation). As in mjrl
+(``batch_reinforce``), advantages use the value function of before this iteration's fit. The reward stage
+decides what the policy optimises:
   * NPG / DAPG: the env's engineered reward (``engineered_reward_stage``), or a swapped-in stage
     (``make_train(..., reward_stage=...)``, which may keep its own state in ``TrainState.irl``);
   * NPG / DAPG with ``fixed_reward``: a frozen learned reward (``fixed_reward_stage``; [Orbik] Table 1,
@@ -96,6 +98,9 @@ class TrainConfig:
     # "dapg" (BC + demo-augmented NPG) or "npg" (BC warm start only if demos are given)
     method: str = "dapg"
     num_trajectories: int = 200  # DAPG paper (Rajeswaran et al. 2018); hand_dapg dapg.txt rl_num_traj
+    # Mean-action episodes per iteration, run beside the sampled ones and used by no update: the
+    # eval_* metrics. 0 = none (hand_dapg dapg.txt eval_rollouts: 25, run.py's paper and gpu presets).
+    evaluation_episodes: int = 0
     iterations: int = 100  # hand_dapg dapg/examples/dapg.txt rl_num_iter
     seed: int = 123  # hand_dapg dapg/examples/dapg.txt seed
     policy: PolicyConfig = PolicyConfig()  # defaults cited in rl/policy.py
@@ -118,6 +123,8 @@ class TrainConfig:
         elif self.method in IRL_METHODS and self.irl.method != self.method:
             raise ValueError(f"irl.method {self.irl.method!r} does not match method {self.method!r}; "
                              "pass irl=IRLConfig.for_method(method, ...) or irl=None")
+        if self.evaluation_episodes < 0:
+            raise ValueError(f"evaluation_episodes must be >= 0, got {self.evaluation_episodes}")
         if self.freeze_reward_at is not None:
             if self.method not in IRL_METHODS:
                 raise ValueError(f"freeze_reward_at needs an IRL method, got method {self.method!r}")
@@ -260,10 +267,24 @@ def warm_start_stage(
 
 def collect_stage(config: TrainConfig, env: Env, policy: PolicyParams, key: jax.Array,
                   env_sharding: jax.sharding.Sharding | None = None) -> Trajectory:
-    """num_trajectories fresh episodes with sampled actions (split over devices by ``env_sharding``)."""
+    """num_trajectories fresh episodes with sampled actions, then evaluation_episodes with mean actions, in one
+    batch of N + E envs (split over devices by ``env_sharding``; ``split_evaluation`` separates them). The
+    sampled episodes' resets and noise do not depend on E."""
     reset_key, action_key = jax.random.split(key)
-    return rollout(env, policy, jax.random.split(reset_key, config.num_trajectories), action_key,
-                   batch_sharding=env_sharding)
+    reset_keys = jax.random.split(reset_key, config.num_trajectories)
+    if config.evaluation_episodes:
+        evaluation_keys = jax.random.split(jax.random.fold_in(reset_key, 1), config.evaluation_episodes)
+        reset_keys = jnp.concatenate([reset_keys, evaluation_keys])
+    return rollout(env, policy, reset_keys, action_key, batch_sharding=env_sharding,
+                   mean_action_envs=config.evaluation_episodes)
+
+
+def split_evaluation(config: TrainConfig, batch: Trajectory) -> tuple[Trajectory, Trajectory | None]:
+    """``collect_stage``'s batch (T, N + E, ...) -> (the N sampled episodes, the E mean-action ones or None)."""
+    if not config.evaluation_episodes:
+        return batch, None
+    n = config.num_trajectories
+    return jax.tree.map(lambda x: x[:, :n], batch), jax.tree.map(lambda x: x[:, n:], batch)
 
 
 def default_reward_metrics() -> dict[str, jax.Array]:
@@ -472,6 +493,18 @@ def rollout_metrics(config: TrainConfig, trajectory: Trajectory, rewards: jax.Ar
     }
 
 
+def evaluation_metrics(config: TrainConfig, evaluation: Trajectory | None) -> dict[str, jax.Array]:
+    """Success rate and mean env return of the mean-action episodes (``eval_success_rate``,
+    ``eval_return_original``: the policy as exported and evaluated, without exploration noise; hand_dapg's
+    ``eval_score``); no keys without evaluation episodes."""
+    if evaluation is None:
+        return {}
+    return {
+        "eval_success_rate": success_rate(evaluation.goal_achieved, success_min_steps(config.task)),
+        "eval_return_original": jnp.mean(jnp.sum(evaluation.rewards, axis=0)),
+    }
+
+
 def nonfinite_indicator(*trees: Any) -> jax.Array:
     """() float32: 1.0 if any floating-point leaf of ``trees`` holds a NaN or Inf, else 0.0."""
     leaves = [leaf for leaf in jax.tree.leaves(trees) if jnp.issubdtype(jnp.result_type(leaf), jnp.inexact)]
@@ -592,7 +625,8 @@ def make_train(
 
     def train_step(state: TrainState, member_axis: str | None = None) -> tuple[TrainState, dict[str, jax.Array]]:
         next_key, collect_key, reward_key, value_key = jax.random.split(state.key, 4)
-        trajectory = collect_stage(config, env, state.policy, collect_key, env_sharding)
+        trajectory, evaluation = split_evaluation(config, collect_stage(config, env, state.policy, collect_key,
+                                                                        env_sharding))
         member_kwargs = {"member_axis": member_axis} if config.is_irl else {}  # the learned reward's fit schedule
         state, rewards, reward_metrics = reward_stage(state, trajectory, reward_key, **member_kwargs)
         advantages, targets = advantage_stage(config, state.value, trajectory, rewards)
@@ -602,6 +636,7 @@ def make_train(
         new_state = state.replace(policy=policy, value=value, iteration=state.iteration + 1, key=next_key)
         metrics = {
             **rollout_metrics(config, trajectory, rewards),
+            **evaluation_metrics(config, evaluation),
             **default_reward_metrics(),
             **reward_metrics,
             **value_metrics,
@@ -610,7 +645,7 @@ def make_train(
             "value_loss": value_metrics["value_mse_after"],
         }
         metrics["nonfinite"] = nonfinite_indicator(
-            trajectory, rewards, new_state.policy, new_state.value, new_state.irl, metrics
+            trajectory, evaluation, rewards, new_state.policy, new_state.value, new_state.irl, metrics
         )
         metrics["iteration"] = state.iteration
         return new_state, metrics

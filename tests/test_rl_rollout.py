@@ -65,6 +65,22 @@ def test_stochastic_rollout_records_sampled_actions_and_their_log_probs():
     np.testing.assert_array_equal(np.asarray(from_states.obs[0]), np.asarray(states.obs))
 
 
+def test_mean_action_envs_act_as_a_deterministic_rollout_and_leave_the_sampled_ones_unchanged():
+    params = init_policy(PolicyConfig(init_log_std=-0.5, last_layer_scale=1.0), jax.random.PRNGKey(0), 6, 2)
+    keys = jax.random.split(jax.random.PRNGKey(8), 5)
+    action_key = jax.random.PRNGKey(9)
+    mixed = jax.jit(lambda p, k: rollout(ENV, p, k, action_key, mean_action_envs=2))(params, keys)
+    sampled = jax.jit(lambda p, k: rollout(ENV, p, k, action_key))(params, keys[:3])
+    evaluated = jax.jit(lambda p, k: rollout(ENV, p, k, action_key, deterministic=True))(params, keys[3:])
+    for name in ("obs", "actions", "rewards", "log_probs", "goal_achieved"):
+        np.testing.assert_allclose(np.asarray(getattr(mixed, name)[:, :3]), np.asarray(getattr(sampled, name)),
+                                   rtol=1e-6, atol=1e-6, err_msg=name)
+        np.testing.assert_allclose(np.asarray(getattr(mixed, name)[:, 3:]), np.asarray(getattr(evaluated, name)),
+                                   rtol=1e-6, atol=1e-6, err_msg=name)
+    # The sampled envs did explore (the comparison above is not between two mean-action rollouts).
+    assert float(np.abs(np.asarray(sampled.actions - mean_action(params, sampled.obs))).mean()) > 0.1
+
+
 def test_success_rate_uses_more_than_threshold_steps():
     rng = np.random.default_rng(0)
     goal = rng.random((60, 40)) < 0.45

@@ -10,6 +10,7 @@ identical files let every module hit the persistent compilation cache (tests/con
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -135,6 +136,29 @@ def test_demo_weight_flags_reach_the_dapg_config_and_old_configs_keep_its_defaul
     assert run.RunOptions.from_json(stored) == default
 
 
+def test_eval_episodes_follow_the_preset_reach_the_config_and_old_configs_read_as_none():
+    parser = run.build_parser()
+    argv = ["--task", "relocate", "--method", "dapg"]
+    assert run.resolve_options(parser.parse_args(argv), None, "gpu").evaluation_episodes == 25  # paper preset
+    smoke = run.resolve_options(parser.parse_args(argv), None, "cpu")
+    assert smoke.evaluation_episodes == 0 and run.train_config_of(smoke).evaluation_episodes == 0
+    given = run.resolve_options(parser.parse_args(argv + ["--eval-episodes", "7"]), None, "cpu")
+    assert run.train_config_of(given).evaluation_episodes == 7
+    stored = runlog.config_to_json(smoke)
+    del stored["evaluation_episodes"]  # a config.json written before the flag existed
+    assert run.RunOptions.from_json(stored) == smoke
+
+
+def test_eval_episodes_are_logged_plotted_and_reported(tmp_path, pm_demos, capsys):
+    out = tmp_path / "run"
+    status, stdout, _ = call(TINY + ["--method", "dapg", "--demos", pm_demos, "--iterations", "2",
+                                     "--eval-episodes", "3", "--out", out], capsys)
+    assert status == 0
+    rows = runlog.read_metrics(out / "metrics.jsonl")
+    assert all(0.0 <= row["eval_success_rate"] <= 1.0 and math.isfinite(row["eval_return_original"]) for row in rows)
+    assert "with mean actions" in stdout and (out / "plots" / "curves.png").is_file()
+
+
 # --------------------------------------------------------------------------------------------------
 # bad input: exit 2, one line on stderr, nothing written
 
@@ -216,6 +240,7 @@ BAD_INPUT = [
     ("demo weight decay nan", ["--task", "door", "--method", "dapg", "--demo-weight-decay", "nan"], ["not finite"]),
     ("demo weight on ours", ["--task", "door", "--demo-weight", "0.01"], ["apply to method dapg, not ours"]),
     ("zero iterations", ["--task", "door", "--iterations", "0"], ["--iterations", "at least 1"]),
+    ("negative eval episodes", ["--task", "door", "--eval-episodes", "-1"], ["--eval-episodes", "at least 0"]),
     ("no task", [], ["--task is required"]),
     ("resume without out", ["--task", "door", "--resume"], ["--resume needs --out"]),
     ("resume and overwrite", ["--task", "door", "--resume", "--overwrite", "--out", "{tmp}/r"], ["exclude"]),

@@ -109,6 +109,33 @@ def test_dapg_train_loop_warm_starts_and_decays_the_demo_weight(demos):
                                   np.asarray(warm.policy.transform.in_scale))
 
 
+def test_evaluation_episodes_report_the_mean_action_policy_and_change_no_update(demos):
+    config = TrainConfig(task="point_mass", method="dapg", num_trajectories=NUM_TRAJECTORIES, seed=0)
+    evaluated_config = dataclasses.replace(config, evaluation_episodes=16)
+    init_fn, step = make_train(config, ENV, demos)
+    _, evaluated_step = make_train(evaluated_config, ENV, demos)
+    state = jax.jit(init_fn)(jax.random.PRNGKey(0))
+    plain, plain_metrics = jax.jit(step)(state)
+    new, metrics = jax.jit(evaluated_step)(state)
+    assert "eval_success_rate" not in plain_metrics and "eval_return_original" not in plain_metrics
+    # The evaluation episodes feed no stage: the update and the sampled episodes' metrics are those without them.
+    for a, b in zip(jax.tree.leaves(plain.policy), jax.tree.leaves(new.policy)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    for name in ("return_original", "success_rate", "value_loss", "policy_kl"):
+        np.testing.assert_allclose(float(metrics[name]), float(plain_metrics[name]), rtol=1e-5, err_msg=name)
+    # They are mean-action episodes of the policy that collected this iteration's rollout, from their own resets.
+    _, collect_key, _, _ = jax.random.split(state.key, 4)
+    reset_key, _ = jax.random.split(collect_key)
+    eval_keys = jax.random.split(jax.random.fold_in(reset_key, 1), 16)
+    reference = jax.jit(lambda p: rollout(ENV, p, eval_keys, jax.random.PRNGKey(0), deterministic=True))(state.policy)
+    np.testing.assert_allclose(float(metrics["eval_return_original"]),
+                               float(jnp.mean(jnp.sum(reference.rewards, axis=0))), rtol=1e-5)
+    # BC's exploration noise costs return: the mean-action policy does better than its sampled episodes.
+    assert float(metrics["eval_return_original"]) > float(metrics["return_original"])
+    with pytest.raises(ValueError, match="evaluation_episodes"):
+        TrainConfig(evaluation_episodes=-1)
+
+
 def test_make_train_rejects_bad_inputs(demos):
     with pytest.raises(ValueError, match="needs demos"):
         make_train(TrainConfig(method="dapg"), ENV)

@@ -53,6 +53,7 @@ def rollout(
     key: jax.Array,
     deterministic: bool = False,
     batch_sharding: jax.sharding.Sharding | None = None,
+    mean_action_envs: int = 0,
 ) -> Trajectory:
     """Run N episodes of ``env.episode_length`` steps.
 
@@ -65,6 +66,9 @@ def rollout(
       batch_sharding: None, or how to split the N envs over devices (``mjx_irl.parallel.env_batch_sharding``):
         the env states are constrained to it at the reset and after every step, so each device simulates its
         share of the batch; XLA partitions what follows (GAE, the gradients' sums) from there.
+      mean_action_envs: the last this many of the N envs act with the mean action (evaluation episodes in the
+        same scan as the sampled ones, so that they cost no extra sequential steps); the first N - this many
+        draw the same noise as a rollout of those envs alone (static; ignored when ``deterministic``).
     """
     constrain = (lambda tree: tree) if batch_sharding is None else (
         lambda tree: jax.lax.with_sharding_constraint(tree, batch_sharding))
@@ -78,6 +82,10 @@ def rollout(
         obs = state.obs
         if deterministic:
             actions = mean_action(policy_params, obs)
+        elif mean_action_envs:
+            sampled = obs.shape[0] - mean_action_envs
+            actions = jnp.concatenate([sample_action(policy_params, obs[:sampled], step_key),
+                                       mean_action(policy_params, obs[sampled:])])
         else:
             actions = sample_action(policy_params, obs, step_key)
         next_state = constrain(jax.vmap(env.step)(state, actions))
