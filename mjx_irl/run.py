@@ -920,6 +920,7 @@ def execute(prepared: Prepared, *, sleep_per_iteration: float = 0.0) -> runlog.R
     if prepared.start:
         print(f"resuming {run_dir.path} from iteration {prepared.start}", flush=True)
     labels = [member.labels() for member in config.members]
+    # The sampled episodes only: the --eval-episodes ones are simulated too, but train nothing.
     env_steps = len(config.members) * options.num_envs * trainer.env.episode_length
     timing = runlog.TimingRecord(run_dir, setup_seconds=prepared.setup_seconds, first_iteration=prepared.start,
                                  env_steps_per_iteration=env_steps)
