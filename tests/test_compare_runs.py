@@ -1,0 +1,60 @@
+"""``experiments/compare_runs.py``: the table's figures against numpy over hand-written run directories."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mjx_irl import run, runlog
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+import compare_runs  # noqa: E402
+
+
+def _run_dir(path: Path, method: str, success: np.ndarray, returns: np.ndarray,
+             eval_success: np.ndarray | None) -> Path:
+    """A run of ``success.shape[0]`` seeds and ``success.shape[1]`` iterations with these metrics."""
+    seeds, iterations = success.shape
+    run_dir = runlog.prepare_run_dir(path)
+    options = run.RunOptions(task="relocate", method=method, preset="paper", iterations=iterations, num_envs=200,
+                             checkpoint_every=5, seeds=tuple(range(seeds)))
+    runlog.write_config(run_dir, run.RunConfig(options=options, train=run.train_config_of(options),
+                                               members=run.members_of(options), chunk_size=seeds))
+    with runlog.MetricsWriter(run_dir, tensorboard=False) as writer:
+        for t in range(iterations):
+            metrics = {"success_rate": success[:, t], "return_original": returns[:, t]}
+            if eval_success is not None:
+                metrics["eval_success_rate"] = eval_success[:, t]
+            writer.write_batch(t, metrics, [{"config": "default", "seed": s} for s in range(seeds)])
+    return run_dir.path
+
+
+def test_the_table_reports_final_and_best_values_and_the_mean_action_column_when_every_run_has_it(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    success = rng.random((2, 3, 4)) * 0.5  # (runs, seeds, iterations)
+    success[0, :, 2:] = 0.95  # run 0's seed mean first reaches 0.9 at its third iteration
+    returns = rng.normal(size=(2, 3, 4)) * 10
+    eval_success = rng.random((2, 3, 4))
+    dirs = [_run_dir(tmp_path / f"r{i}", "dapg", success[i], returns[i], eval_success[i]) for i in range(2)]
+    out = tmp_path / "cmp"
+    assert compare_runs.main([*map(str, dirs), "--out", str(out), "--label", "a", "--label", "b"]) == 0
+    lines = (out / "table.md").read_text(encoding="utf-8").splitlines()
+    assert "final success, mean actions" in lines[0] and (out / "curves.png").is_file()
+    for i, label in enumerate("ab"):
+        cells = [cell.strip() for cell in lines[2 + i].strip("|").split("|")]
+        final, final_eval = success[i, :, -1], eval_success[i, :, -1]
+        best = returns[i].max(axis=1)
+        assert cells[:3] == [label, "3", "4"]
+        assert cells[3] == f"{final.mean():.3f} ± {final.std():.3f}"
+        assert cells[4] == f"{final_eval.mean():.3f} ± {final_eval.std():.3f}"
+        assert cells[5] == f"{returns[i, :, -1].mean():.1f} ± {returns[i, :, -1].std():.1f}"
+        assert cells[6] == f"{best.mean():.1f} ± {best.std():.1f}"
+        assert cells[7] == ("3" if i == 0 else "not reached")
+
+    # A run without mean-action episodes (before --eval-episodes, or 0 of them): no such column for any run.
+    dirs[1] = _run_dir(tmp_path / "old", "dapg", success[1], returns[1], None)
+    assert compare_runs.main([*map(str, dirs), "--out", str(out), "--label", "a", "--label", "b",
+                              "--overwrite"]) == 0
+    lines = (out / "table.md").read_text(encoding="utf-8").splitlines()
+    assert "mean actions" not in lines[0] and len(lines[2].strip("|").split("|")) == 7
+    capsys.readouterr()
