@@ -12,7 +12,8 @@ slots with copies of the last member, whose results it drops.
 
 A single run (one member) instead splits its env batch: the rollout constrains its env states to
 ``env_batch_sharding`` (a one-axis mesh, axis ``ENV_AXIS``), so device d simulates envs
-``d * N / D .. (d + 1) * N / D - 1`` of the N (``num_envs`` must be a multiple of D). Parameters, optimiser
+``d * N / D .. (d + 1) * N / D - 1`` of the N (the sampled plus the mean-action evaluation episodes: a
+multiple of D). Parameters, optimiser
 states and buffers are replicated (``jit_env_parallel_step``); XLA's sharding propagation partitions the
 work that follows the rollout and inserts the all-reduces of its sums (policy gradient, Fisher-vector
 products, value and discriminator losses, normaliser statistics) itself. Results differ from one device only

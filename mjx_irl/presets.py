@@ -53,7 +53,9 @@ PAPER = Preset(
     irl_iterations=200,  # [Orbik code] IRL.yaml train.steps: 200
     rl_iterations=100,  # [Orbik code] default.yaml train.steps: 100 (hand_dapg dapg.txt rl_num_iter)
     checkpoint_every=15,  # [Orbik code] default.yaml train.save_freq: 15
-    evaluation_episodes=25,  # hand_dapg dapg/examples/dapg.txt eval_rollouts: 25 (mean actions, every iteration)
+    # hand_dapg dapg/examples/dapg.txt eval_rollouts: 25 (mean actions, every iteration), rounded up to a
+    # multiple of 8 so that the batch of 200 + 32 splits over 2, 4 or 8 GPUs (--devices) as 200 does
+    evaluation_episodes=32,
 )
 
 GPU = Preset(
@@ -64,7 +66,7 @@ GPU = Preset(
     irl_iterations=200,  # as PAPER: [Orbik code] IRL.yaml train.steps
     rl_iterations=100,  # as PAPER: [Orbik code] default.yaml train.steps
     checkpoint_every=15,  # as PAPER: [Orbik code] default.yaml train.save_freq
-    evaluation_episodes=25,  # as PAPER: hand_dapg dapg.txt eval_rollouts
+    evaluation_episodes=32,  # as PAPER: hand_dapg dapg.txt eval_rollouts, rounded up to a multiple of 8
 )
 
 CPU_SMOKE = Preset(
@@ -76,7 +78,7 @@ CPU_SMOKE = Preset(
     irl_iterations=10,  # ours: see num_trajectories
     rl_iterations=10,  # ours: see num_trajectories
     checkpoint_every=5,  # ours: exercises a mid-run checkpoint and the final one
-    evaluation_episodes=0,  # ours: 25 would add 6x the sampled envs' simulation to every iteration
+    evaluation_episodes=0,  # ours: 32 would add 8x the sampled envs' simulation to every iteration
 )
 
 PRESETS: dict[str, Preset] = {preset.name: preset for preset in (PAPER, GPU, CPU_SMOKE)}

@@ -785,8 +785,11 @@ def load_run_config(run_dir: str | Path) -> tuple[RunOptions, dict[str, Any]]:
     try:
         saved = json.loads(config_json.read_text(encoding="utf-8"))
         options = RunOptions.from_json(saved["options"])
-        # Options added since the run started (cone, 2026-12-15) take their defaults, which the run had.
-        return options, {**saved, "options": runlog.config_to_json(options)}
+        # Options and trainer fields added since the run started (cone, 2026-12-15; evaluation_episodes,
+        # 2026-12-17) take their defaults, which the run had.
+        trainer_defaults = runlog.config_to_json(train.TrainConfig())
+        return options, {**saved, "options": runlog.config_to_json(options),
+                         "train": {**trainer_defaults, **saved["train"]}}
     except (ValueError, KeyError, TypeError) as error:
         raise UsageError(f"{config_json} is not a run configuration of this version ({error})") from None
 

@@ -189,7 +189,8 @@ ENV_SPLIT_CHILD = textwrap.dedent("""
     for devices in ("1", "2"):
         result[f"cli_status_{devices}"] = run.main([*sys.argv[3:], "--method", "ours", "--demos", demos,
                                                    "--iterations", "1", "--seed", "0", "--num-envs", "8",
-                                                   "--devices", devices, "--out", f"{out_dir}/single{devices}"])
+                                                   "--eval-episodes", "2", "--devices", devices,
+                                                   "--out", f"{out_dir}/single{devices}"])
     try:
         result["cli_status_odd"] = run.main([*sys.argv[3:], "--method", "npg", "--iterations", "1", "--seed", "0",
                                              "--num-envs", "7", "--devices", "2", "--out", f"{out_dir}/odd"])
@@ -218,7 +219,8 @@ def test_single_run_splits_its_env_batch_and_computes_what_one_device_does(env_s
 
 
 def test_cli_single_run_on_two_devices_matches_one_device(env_split_result):
-    """``--devices 2`` on one run of ``ours`` against ``--devices 1``.
+    """``--devices 2`` on one run of ``ours`` against ``--devices 1``, with 2 mean-action evaluation episodes
+    beside the 8 sampled ones (the batch of 10 split 5 / 5).
 
     Not ``npg`` from scratch: there the tiny policy's Fisher matrix is so ill-conditioned that the split sums
     move the CG solution (measured, 8 envs: step size 0.1 % apart, the step's KL 0.056 vs 0.078), while
@@ -227,7 +229,8 @@ def test_cli_single_run_on_two_devices_matches_one_device(env_split_result):
     result, tmp, stderr = env_split_result
     assert result["cli_status_1"] == 0 and result["cli_status_2"] == 0
     (single,), (split,) = (_rows(tmp / f"single{d}") for d in (1, 2))
-    for name in ("success_rate", "return_original", "value_loss", *SOLVE_METRICS):
+    for name in ("success_rate", "return_original", "value_loss", "eval_success_rate", "eval_return_original",
+                 *SOLVE_METRICS):
         rtol = SOLVE_RTOL if name in SOLVE_METRICS else RTOL
         np.testing.assert_allclose(split[name], single[name], rtol=rtol, atol=ATOL, err_msg=name)
     # 7 envs cannot be split over 2 devices: a one-line refusal, nothing written

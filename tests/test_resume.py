@@ -68,9 +68,10 @@ def test_stop_and_resume_equals_the_uninterrupted_run_bit_for_bit(tmp_path, demo
     out = tmp_path / "stopped"
     status, _, _ = call(ours(demos, out, "--iterations", 2), capsys)
     assert status == 0 and len(jsonl_rows(out)) == 2
-    # As a run started before --cone existed: its config.json has no options.cone (resumed as pyramidal).
+    # As a run started before --cone and --eval-episodes existed: its config.json has no options.cone (resumed
+    # as pyramidal) and no options.evaluation_episodes or train.evaluation_episodes (resumed as none).
     config = json.loads((out / "config.json").read_text())
-    del config["options"]["cone"]
+    del config["options"]["cone"], config["options"]["evaluation_episodes"], config["train"]["evaluation_episodes"]
     (out / "config.json").write_text(json.dumps(config))
     status, stdout, _ = call(["--resume", "--out", out, "--iterations", ITERATIONS], capsys)
     assert status == 0 and f"resuming {out} from iteration 2" in stdout

@@ -139,7 +139,7 @@ def test_demo_weight_flags_reach_the_dapg_config_and_old_configs_keep_its_defaul
 def test_eval_episodes_follow_the_preset_reach_the_config_and_old_configs_read_as_none():
     parser = run.build_parser()
     argv = ["--task", "relocate", "--method", "dapg"]
-    assert run.resolve_options(parser.parse_args(argv), None, "gpu").evaluation_episodes == 25  # paper preset
+    assert run.resolve_options(parser.parse_args(argv), None, "gpu").evaluation_episodes == 32  # paper preset
     smoke = run.resolve_options(parser.parse_args(argv), None, "cpu")
     assert smoke.evaluation_episodes == 0 and run.train_config_of(smoke).evaluation_episodes == 0
     given = run.resolve_options(parser.parse_args(argv + ["--eval-episodes", "7"]), None, "cpu")
