@@ -275,7 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
     add("--eval-episodes", dest="evaluation_episodes", type=_nonnegative_int, metavar="N",
         help="episodes per iteration and member run with the mean action beside the sampled ones, for the "
              "eval_success_rate / eval_return_original curves (the policy as exported; no update uses them). "
-             f"Default: the preset's ({paper.evaluation_episodes} for paper, hand_dapg dapg.txt eval_rollouts; "
+             f"Default: the preset's ({paper.evaluation_episodes} for paper: hand_dapg dapg.txt eval_rollouts 25, "
+             "rounded up to a multiple of 8 GPUs; "
              f"{smoke.evaluation_episodes} for cpu-smoke); 0 = none")
     add("--seed", type=int, help=f"PRNG seed. Default {train.TrainConfig.seed} (hand_dapg dapg.txt)")
     add("--seeds", type=cli.parse_seeds,

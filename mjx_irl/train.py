@@ -494,15 +494,13 @@ def rollout_metrics(config: TrainConfig, trajectory: Trajectory, rewards: jax.Ar
 
 
 def evaluation_metrics(config: TrainConfig, evaluation: Trajectory | None) -> dict[str, jax.Array]:
-    """Success rate and mean env return of the mean-action episodes (``eval_success_rate``,
+    """``rollout_metrics``' success rate and mean env return, of the mean-action episodes (``eval_success_rate``,
     ``eval_return_original``: the policy as exported and evaluated, without exploration noise; hand_dapg's
     ``eval_score``); no keys without evaluation episodes."""
     if evaluation is None:
         return {}
-    return {
-        "eval_success_rate": success_rate(evaluation.goal_achieved, success_min_steps(config.task)),
-        "eval_return_original": jnp.mean(jnp.sum(evaluation.rewards, axis=0)),
-    }
+    metrics = rollout_metrics(config, evaluation, evaluation.rewards)
+    return {f"eval_{name}": metrics[name] for name in ("success_rate", "return_original")}
 
 
 def nonfinite_indicator(*trees: Any) -> jax.Array:
