@@ -60,6 +60,7 @@ from mjx_irl.export import ExportError
 from mjx_irl.envs import TASKS as ADROIT_TASKS
 from mjx_irl.irl.config import METHODS as IRL_METHODS
 from mjx_irl.irl.config import IRLConfig, IRLHyperparams
+from mjx_irl.rl.bc import BCConfig
 from mjx_irl.rl.npg import DAPGConfig
 
 PROG = "python -m mjx_irl.run"
@@ -121,6 +122,7 @@ class RunOptions:
       cone: the MJX contacts' friction cone (``SimConfig.cone``).
       demo_weight, demo_weight_decay: DAPG's lambda0 and lambda1 (``DAPGConfig``), None for its defaults.
       evaluation_episodes: mean-action episodes per iteration and member (``TrainConfig.evaluation_episodes``).
+      bc_epochs: epochs of the behaviour-cloning warm start (``BCConfig.epochs``), None for its default.
     """
 
     task: str
@@ -141,6 +143,7 @@ class RunOptions:
     demo_weight: float | None = None  # runs before 2026-12-17 have neither entry: DAPGConfig's defaults
     demo_weight_decay: float | None = None
     evaluation_episodes: int = 0  # runs before 2026-12-17's eighth session have no entry: none
+    bc_epochs: int | None = None  # runs before 2026-12-17's ninth session have no entry: BCConfig's default
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunOptions:
@@ -278,6 +281,9 @@ def build_parser() -> argparse.ArgumentParser:
              f"Default: the preset's ({paper.evaluation_episodes} for paper: hand_dapg dapg.txt eval_rollouts 25, "
              "rounded up to a multiple of 8 GPUs; "
              f"{smoke.evaluation_episodes} for cpu-smoke); 0 = none")
+    add("--bc-epochs", type=_positive_int, metavar="N",
+        help=f"epochs of the behaviour-cloning warm start on the demonstrations. Default {BCConfig.epochs} "
+             "(DAPG paper and hand_dapg dapg.txt bc_epochs; their pen used 1)")
     add("--seed", type=int, help=f"PRNG seed. Default {train.TrainConfig.seed} (hand_dapg dapg.txt)")
     add("--seeds", type=cli.parse_seeds,
         help="train several seeds at once, vmapped, e.g. 0-4 or 0,2,5 (replaces --seed)")
@@ -374,6 +380,8 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         _rejects(not shipped.is_file(), f"no shipped demonstrations for {task} ({shipped} is missing); "
                                         "pass --demos PATH")
         demos = str(shipped)
+    _rejects(demos is None and "bc_epochs" in flags,
+             f"--bc-epochs: method {method} without --demos has no behaviour-cloning warm start")
     return RunOptions(
         task=task,
         method=method,
@@ -393,6 +401,7 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         demo_weight=flags.get("demo_weight"),
         demo_weight_decay=flags.get("demo_weight_decay"),
         evaluation_episodes=flags.get("evaluation_episodes", preset.evaluation_episodes),
+        bc_epochs=flags.get("bc_epochs"),
     )
 
 
@@ -440,6 +449,8 @@ def train_config_of(options: RunOptions) -> train.TrainConfig:
         fields["irl"] = irl_config_of(options)
     dapg = {"lambda0": options.demo_weight, "lambda1": options.demo_weight_decay}
     fields["dapg"] = DAPGConfig(**{name: value for name, value in dapg.items() if value is not None})
+    if options.bc_epochs is not None:
+        fields["bc"] = BCConfig(epochs=options.bc_epochs)
     return train.TrainConfig(**fields)
 
 

@@ -89,14 +89,16 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
     text = " ".join(out.split())
     for flag in ("--task", "--method", "--beta", "--omega", "--mask", "--seed", "--seeds", "--iterations",
                  "--num-envs", "--demos", "--out", "--resume", "--overwrite", "--checkpoint-every",
-                 "--fixed-reward", "--sweep", "--preset", "--sweep-chunk", "--demo-weight", "--demo-weight-decay"):
+                 "--fixed-reward", "--sweep", "--preset", "--sweep-chunk", "--demo-weight", "--demo-weight-decay",
+                 "--bc-epochs"):
         assert flag in text, flag
     # the defaults, with where they come from
     for fragment in ("Default 0.0 (authors' code, IRL.yaml normalization_lr)", "Default 0.2 (Orbik et al.",
                      "Default 123 (hand_dapg dapg.txt)", "ours (default; Orbik et al. 2021",
                      "Default assets/demos/<task>.npz", "Default runs/<task>-<method>-<YYYYmmdd-HHMMSS>",
                      "200 trajectories/iteration and 200 iterations", "paper on a GPU, else cpu-smoke",
-                     "Default 0.1 (DAPG paper; the IRL authors' code", "Default 0.95 (DAPG paper"):
+                     "Default 0.1 (DAPG paper; the IRL authors' code", "Default 0.95 (DAPG paper",
+                     "Default 5 (DAPG paper and hand_dapg dapg.txt bc_epochs"):
         assert fragment in text, fragment
     assert "point_mass" not in text and "sleep" not in text  # the test hooks stay hidden
 
@@ -133,6 +135,20 @@ def test_demo_weight_flags_reach_the_dapg_config_and_old_configs_keep_its_defaul
     assert run.train_config_of(default).dapg == DAPGConfig()
     stored = runlog.config_to_json(default)
     del stored["demo_weight"], stored["demo_weight_decay"]  # a config.json written before the flags existed
+    assert run.RunOptions.from_json(stored) == default
+
+
+def test_bc_epochs_flag_reaches_the_warm_start_and_old_configs_keep_its_default():
+    from mjx_irl.rl.bc import BCConfig
+
+    parser = run.build_parser()
+    argv = ["--task", "relocate", "--method", "dapg"]
+    options = run.resolve_options(parser.parse_args(argv + ["--bc-epochs", "20"]), None, "cpu")
+    assert run.train_config_of(options).bc == BCConfig(epochs=20)
+    default = run.resolve_options(parser.parse_args(argv), None, "cpu")
+    assert default.bc_epochs is None and run.train_config_of(default).bc == BCConfig()
+    stored = runlog.config_to_json(default)
+    del stored["bc_epochs"]  # a config.json written before the flag existed
     assert run.RunOptions.from_json(stored) == default
 
 
@@ -240,6 +256,9 @@ BAD_INPUT = [
     ("demo weight decay nan", ["--task", "door", "--method", "dapg", "--demo-weight-decay", "nan"], ["not finite"]),
     ("demo weight on ours", ["--task", "door", "--demo-weight", "0.01"], ["apply to method dapg, not ours"]),
     ("zero iterations", ["--task", "door", "--iterations", "0"], ["--iterations", "at least 1"]),
+    ("zero bc epochs", ["--task", "door", "--bc-epochs", "0"], ["--bc-epochs", "at least 1"]),
+    ("bc epochs without demos", ["--task", "door", "--method", "npg", "--bc-epochs", "3"],
+     ["--bc-epochs", "no behaviour-cloning warm start"]),
     ("negative eval episodes", ["--task", "door", "--eval-episodes", "-1"], ["--eval-episodes", "at least 0"]),
     ("no task", [], ["--task is required"]),
     ("resume without out", ["--task", "door", "--resume"], ["--resume needs --out"]),
