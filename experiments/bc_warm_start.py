@@ -1,0 +1,60 @@
+"""How good a warm start behaviour cloning gives: success of the cloned policy in the reference env, by
+demonstration set and BC epochs.
+
+    python experiments/bc_warm_start.py --task relocate --demos assets/demos/relocate.npz,assets/demos/relocate_100.npz \
+        --epochs 5,20,60 [--episodes 50] [--out results.md]
+
+Each cell clones with train's ``BCConfig`` (Adam lr 1e-3, batch 32, the demo transforms and log-std of hand_dapg)
+but the epochs, from the same initial policy (key 0) and minibatch key (1), as ``TrainConfig``'s warm start does,
+then runs the clone's mean action for ``--episodes`` episodes of the Gymnasium-Robotics reference env
+(``env.reset(seed=i)``, ``evaluate.evaluate_reference``). CPU is enough: about 15 s per cell. Prints one Markdown
+table (appended to --out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+
+from mjx_irl.cli import avoid_cpu_cholesky_deadlock
+from report import finish_report, git_commit  # experiments/report.py
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--demos", required=True, help="comma list of demonstration files")
+    parser.add_argument("--epochs", default="5", help="comma list of BC epochs (default: 5, the DAPG paper's)")
+    parser.add_argument("--episodes", type=int, default=50, help="reference episodes per cell (default: 50)")
+    parser.add_argument("--out")
+    args = parser.parse_args()
+    avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
+    import jax
+
+    from mjx_irl.demos import load_demos
+    from mjx_irl.evaluate import evaluate_reference
+    from mjx_irl.rl.bc import BCConfig, behavior_cloning
+    from mjx_irl.rl.policy import PolicyConfig, init_policy
+
+    lines = [f"### Behaviour-cloning warm start, {args.task} — reference env, {args.episodes} episodes, "
+             f"{datetime.date.today()}, commit {git_commit()}", "",
+             "| demonstrations | trajectories | pairs | BC epochs | BC loss after | reference success | return |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for path in args.demos.split(","):
+        demoset = load_demos(path, task=args.task)
+        flat = demoset.flat()
+        observations, actions = flat["observations"], flat["actions"]
+        for epochs in (int(e) for e in args.epochs.split(",")):
+            initial = init_policy(PolicyConfig(), jax.random.PRNGKey(0), observations.shape[1], actions.shape[1])
+            cloned, metrics = behavior_cloning(BCConfig(epochs=epochs), initial, observations, actions,
+                                               jax.random.PRNGKey(1))
+            result = evaluate_reference(args.task, cloned, args.episodes, 0)
+            lines.append(f"| `{path}` | {demoset.num_trajectories} | {observations.shape[0]} | {epochs} | "
+                         f"{float(metrics['bc_loss_after']):.4f} | {result['success_rate']:.0%} | "
+                         f"{result['return_mean']:.1f} ± {result['return_std']:.1f} |")
+            print(lines[-1], flush=True)
+    finish_report(lines, args.out)
+
+
+if __name__ == "__main__":
+    main()
