@@ -567,3 +567,33 @@ def test_generate_with_the_mjx_hammer_env_on_a_tiny_horizon():
     for obs, actions in zip(generated.observations, generated.actions):
         np.testing.assert_allclose(actions, numpy_dapg_mean_action(HAMMER_POLICY, obs), rtol=1e-5, atol=1e-5)
         assert not np.array_equal(obs[0], obs[1])  # the simulation advanced
+
+
+# ------------------------------------------------------------------------------------------------
+# The shipped policy-rollout demonstrations (assets/demos/README.md)
+
+SHIPPED_ROLLOUTS = [  # file, task, trajectories, horizon, reset seed of the generate run
+    ("hammer.npz", "hammer", 25, 200, 0),
+    ("door.npz", "door", 25, 200, 0),
+    ("pen.npz", "pen", 25, 100, 0),
+    ("relocate.npz", "relocate", 25, 200, 0),
+    ("relocate_100.npz", "relocate", 100, 200, 1),
+]
+
+
+@pytest.mark.parametrize("name, task, count, horizon, seed", SHIPPED_ROLLOUTS, ids=[r[0] for r in SHIPPED_ROLLOUTS])
+def test_shipped_rollout_demos_are_successful_full_length_episodes_of_their_task(name, task, count, horizon, seed):
+    shipped = demos.load_demos(REPO / "assets" / "demos" / name, task=task)
+    assert shipped.metadata["source"] == "policy_rollout" and shipped.metadata["seed"] == seed
+    assert shipped.num_trajectories == count and set(shipped.lengths) == {horizon}
+    assert shipped.success(task).all()  # recomputed from the goal flags, not read from the metadata
+    assert all(np.isfinite(r).all() for r in shipped.rewards)
+
+
+def test_the_100_relocate_demos_come_from_other_resets_than_the_25():
+    def starts(name):
+        shipped = demos.load_demos(REPO / "assets" / "demos" / name, task="relocate")
+        return {tuple(np.round(np.concatenate([p["obj_pos"], p["target_pos"]]), 6)) for p in shipped.reset_params}
+
+    first, more = starts("relocate.npz"), starts("relocate_100.npz")
+    assert len(first) == 25 and len(more) == 100 and not first & more
