@@ -41,6 +41,24 @@ SOLVE_RTOL = 1e-2
 # r = b - F x after 10 CG iterations is ~1e-5 in size: rounding noise in every digit (measured 5% apart).
 UNCOMPARED = ("cg_residual",)
 
+
+def assert_metric_matches(actual, reference: dict, name: str, err_msg: str = "") -> None:
+    """``actual`` against ``reference[name]`` (the unsplit run's metrics), with the tolerance of its kind.
+
+    The surrogate improvement L(new) - L(old) is the NPG step's first-order gain g^T dx = step_size * g^T F^-1 g
+    minus a second-order loss of nearly the same size (measured: a gain of 0.066 leaving -0.0145), so the solve's
+    relative error reaches it multiplied by that cancellation (2.4 % of itself on one CPU, 0.5 % of the gain).
+    It is held to SOLVE_RTOL of the first-order gain instead of itself.
+    """
+    desired = np.asarray(reference[name])
+    if name == "surrogate_improvement":
+        gain = np.abs(np.asarray(reference["step_size"]) * np.asarray(reference["npg_g_finv_g"]))
+        np.testing.assert_array_less(np.abs(np.asarray(actual) - desired), SOLVE_RTOL * gain + ATOL,
+                                     err_msg=err_msg or name)
+        return
+    rtol = SOLVE_RTOL if name in SOLVE_METRICS else RTOL
+    np.testing.assert_allclose(actual, desired, rtol=rtol, atol=ATOL, err_msg=err_msg or name)
+
 CHILD = textwrap.dedent("""
     import json, sys
     import jax
@@ -112,8 +130,7 @@ def test_sharded_sweep_computes_what_the_unsharded_sweep_does(two_device_result)
     (plain,), (sharded,) = result["plain"], result["sharded"]
     assert plain.keys() == sharded.keys()
     for name in plain.keys() - set(UNCOMPARED):
-        rtol = SOLVE_RTOL if name in SOLVE_METRICS else RTOL
-        np.testing.assert_allclose(sharded[name], plain[name], rtol=rtol, atol=ATOL, err_msg=name)
+        assert_metric_matches(sharded[name], plain, name)
     # the members differ (seeds; beta), so a mix-up of members could not pass for rounding
     for name in ("return_original", "mean_kl"):
         values = np.sort(np.asarray(plain[name]))
@@ -150,8 +167,7 @@ def test_cli_devices_flag_pads_the_members_and_matches_one_device(two_device_res
     assert sorted(split) == [0, 1, 2]  # the padding member is not reported
     for seed, row in single.items():
         for name in ("success_rate", "return_original", "value_loss", *SOLVE_METRICS):
-            rtol = SOLVE_RTOL if name in SOLVE_METRICS else RTOL
-            np.testing.assert_allclose(split[seed][name], row[name], rtol=rtol, atol=ATOL, err_msg=f"{seed} {name}")
+            assert_metric_matches(split[seed][name], row, name, f"{seed} {name}")
 
 
 ENV_SPLIT_CHILD = textwrap.dedent("""
@@ -214,8 +230,7 @@ def test_single_run_splits_its_env_batch_and_computes_what_one_device_does(env_s
     plain, split = result["plain"], result["split"]
     assert plain.keys() == split.keys()
     for name in plain.keys() - set(UNCOMPARED):
-        rtol = SOLVE_RTOL if name in SOLVE_METRICS else RTOL
-        np.testing.assert_allclose(split[name], plain[name], rtol=rtol, atol=ATOL, err_msg=name)
+        assert_metric_matches(split[name], plain, name)
 
 
 def test_cli_single_run_on_two_devices_matches_one_device(env_split_result):
@@ -231,8 +246,7 @@ def test_cli_single_run_on_two_devices_matches_one_device(env_split_result):
     (single,), (split,) = (_rows(tmp / f"single{d}") for d in (1, 2))
     for name in ("success_rate", "return_original", "value_loss", "eval_success_rate", "eval_return_original",
                  *SOLVE_METRICS):
-        rtol = SOLVE_RTOL if name in SOLVE_METRICS else RTOL
-        np.testing.assert_allclose(split[name], single[name], rtol=rtol, atol=ATOL, err_msg=name)
+        assert_metric_matches(split[name], single, name)
     # 7 envs cannot be split over 2 devices: a one-line refusal, nothing written
     assert result["cli_status_odd"] == 2 and not (tmp / "odd").exists()
     assert "multiple of 2" in stderr
