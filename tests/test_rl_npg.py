@@ -54,6 +54,19 @@ def test_cg_solves_random_spd_system():
     x_long, residual_long = conjugate_gradient(lambda v: a32 @ v, b32, jnp.zeros(10), 40, 1e-10)
     assert np.all(np.isfinite(np.asarray(x_long))) and float(residual_long) < 1e-8
     np.testing.assert_allclose(np.asarray(x_long), np.linalg.solve(a, b), rtol=1e-3, atol=1e-4)
+    # With no residual tolerance the curvature guard must freeze it: 200 iterations of a 10-dim system run far
+    # into rounding, where p^T A p can underflow to 0 while r^T r > 0 (a NaN step on one CPU before the guard).
+    x_no_tol, _ = conjugate_gradient(lambda v: a32 @ v, b32, jnp.zeros(10), 200, 0.0)
+    np.testing.assert_allclose(np.asarray(x_no_tol), np.linalg.solve(a, b), rtol=1e-3, atol=1e-4)
+
+
+def test_cg_freezes_where_the_curvature_is_not_positive():
+    # p^T A p = 0 from the first iteration (A = 0 on b): alpha = r^T r / 0 would make x infinite; the iterate
+    # stays at x0 and the residual at b^T b.
+    b = jnp.arange(1.0, 5.0)
+    x, residual = conjugate_gradient(lambda v: jnp.zeros_like(v), b, jnp.ones(4), 5, 0.0)
+    np.testing.assert_array_equal(np.asarray(x), np.ones(4))
+    assert float(residual) == float(b @ b)
 
 
 def test_fvp_equals_explicit_fisher_times_vector():

@@ -69,7 +69,10 @@ def conjugate_gradient(
     Standard CG (as mjrl ``cg_solve``): r = b - A x, p = r; repeat
     alpha = r^T r / p^T A p, x += alpha p, r -= alpha A p, p = r + (r'^T r' / r^T r) p,
     freezing the iterate once r^T r <= residual_tol (mjrl breaks out of the loop; we keep the fixed trip
-    count that jit needs and mask the updates).
+    count that jit needs and mask the updates). It also freezes where p^T A p is not positive: once the
+    residual is down to rounding, float32 can underflow p^T A p to 0 while r^T r > 0, and alpha = r^T r / 0
+    would turn x into inf/NaN (seen with residual_tol 0 and 200 iterations on one CPU; A is SPD, so a
+    non-positive curvature is rounding, never information).
 
     Returns:
       x (d,) and the final squared residual r^T r ().
@@ -78,9 +81,10 @@ def conjugate_gradient(
 
     def body(carry, _):
         x, r, p, rdotr = carry
-        converged = rdotr <= residual_tol
         ap = matvec(p)
-        step = rdotr / jnp.where(converged, 1.0, jnp.dot(p, ap))
+        curvature = jnp.dot(p, ap)
+        converged = (rdotr <= residual_tol) | ~(curvature > 0.0)
+        step = rdotr / jnp.where(converged, 1.0, curvature)
         x_new = x + step * p
         r_new = r - step * ap
         rdotr_new = jnp.dot(r_new, r_new)
