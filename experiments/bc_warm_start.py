@@ -4,9 +4,9 @@ demonstration set and BC epochs.
     python experiments/bc_warm_start.py --task relocate --demos assets/demos/relocate.npz,assets/demos/relocate_100.npz \
         --epochs 5,20,60 [--episodes 50] [--out results.md]
 
-Each cell clones with train's ``BCConfig`` (Adam lr 1e-3, batch 32, the demo transforms and log-std of hand_dapg)
-but the epochs, from the same initial policy (key 0) and minibatch key (1), as ``TrainConfig``'s warm start does,
-then runs the clone's mean action for ``--episodes`` episodes of the Gymnasium-Robotics reference env
+Each cell runs train's own warm start (``train.warm_start_stage``: BC with Adam lr 1e-3, batch 32, the demo
+transforms and log-std of hand_dapg) with ``TrainConfig``'s defaults but the epochs, from the same initial policy
+(key 0) and minibatch key (1) in every cell, then runs the clone's mean action for ``--episodes`` episodes of the Gymnasium-Robotics reference env
 (``env.reset(seed=i)``, ``evaluate.evaluate_reference``). CPU is enough: about 15 s per cell. Prints one Markdown
 table (appended to --out).
 """
@@ -31,10 +31,11 @@ def main() -> None:
     avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
     import jax
 
+    from mjx_irl import train
     from mjx_irl.demos import load_demos
     from mjx_irl.evaluate import evaluate_reference
-    from mjx_irl.rl.bc import BCConfig, behavior_cloning
-    from mjx_irl.rl.policy import PolicyConfig, init_policy
+    from mjx_irl.rl.bc import BCConfig
+    from mjx_irl.rl.policy import init_policy
 
     lines = [f"### Behaviour-cloning warm start, {args.task} — reference env, {args.episodes} episodes, "
              f"{datetime.date.today()}, commit {git_commit()}", "",
@@ -45,9 +46,9 @@ def main() -> None:
         flat = demoset.flat()
         observations, actions = flat["observations"], flat["actions"]
         for epochs in (int(e) for e in args.epochs.split(",")):
-            initial = init_policy(PolicyConfig(), jax.random.PRNGKey(0), observations.shape[1], actions.shape[1])
-            cloned, metrics = behavior_cloning(BCConfig(epochs=epochs), initial, observations, actions,
-                                               jax.random.PRNGKey(1))
+            config = train.TrainConfig(task=args.task, method="dapg", bc=BCConfig(epochs=epochs))
+            initial = init_policy(config.policy, jax.random.PRNGKey(0), observations.shape[1], actions.shape[1])
+            cloned, metrics = train.warm_start_stage(config, initial, flat, jax.random.PRNGKey(1))
             result = evaluate_reference(args.task, cloned, args.episodes, 0)
             lines.append(f"| `{path}` | {demoset.num_trajectories} | {observations.shape[0]} | {epochs} | "
                          f"{float(metrics['bc_loss_after']):.4f} | {result['success_rate']:.0%} | "

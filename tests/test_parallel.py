@@ -59,6 +59,7 @@ def assert_metric_matches(actual, reference: dict, name: str, err_msg: str = "")
     rtol = SOLVE_RTOL if name in SOLVE_METRICS else RTOL
     np.testing.assert_allclose(actual, desired, rtol=rtol, atol=ATOL, err_msg=err_msg or name)
 
+
 CHILD = textwrap.dedent("""
     import json, sys
     import jax
