@@ -6,9 +6,9 @@ demonstration set and BC epochs.
 
 Each cell runs train's own warm start (``train.warm_start_stage``: BC with Adam lr 1e-3, batch 32, the demo
 transforms and log-std of hand_dapg) with ``TrainConfig``'s defaults but the epochs, from the same initial policy
-(key 0) and minibatch key (1) in every cell, then runs the clone's mean action for ``--episodes`` episodes of the Gymnasium-Robotics reference env
-(``env.reset(seed=i)``, ``evaluate.evaluate_reference``). CPU is enough: about 15 s per cell. Prints one Markdown
-table (appended to --out).
+(key 0) and minibatch key (1) in every cell, then runs the clone's mean action for ``--episodes`` episodes of
+the Gymnasium-Robotics reference env (``env.reset(seed=i)``, ``evaluate.evaluate_reference``). CPU is enough:
+about 15 s per cell. Prints one Markdown table (appended to --out).
 """
 
 from __future__ import annotations

@@ -34,8 +34,8 @@ def free_compiled_programs() -> None:
 # function, thousands for an MJX step), and the kernel allows a process 65530 of them (vm.max_map_count). Kept for
 # the whole session, the suite's programs ran out of them: the full suite died in test_train_irl (SIGABRT in CI,
 # SIGSEGV here, 2026-12-17) while every module passed when run alone; with the persistent cache off the process
-# held 56K mappings from test_resume on, and test_env_fidelity alone reaches 35K. Programs compiled again after a clear mostly load from the
-# persistent compilation cache.
+# held 56K mappings from test_resume on, and test_env_fidelity alone reaches 35K. Programs compiled again after a
+# clear mostly load from the persistent compilation cache.
 @pytest.fixture(autouse=True, scope="module")
 def free_compiled_programs_after_each_module():
     yield
