@@ -284,6 +284,16 @@ def validate_demo_weight(value: str | float) -> float:
     return _bounded_float(value, "demo weight", "DAPG lambda0", ">= 0", lambda weight: weight >= 0.0)
 
 
+def validate_finite(value: str | float, name: str) -> float:
+    """Any finite float (``functools.partial`` it into an argparse ``type``)."""
+    return _parse_float(value, name) if isinstance(value, str) else _parse_float(str(value), name)
+
+
+def validate_positive(value: str | float, name: str, meaning: str) -> float:
+    """A float > 0 (``functools.partial`` it into an argparse ``type``)."""
+    return _bounded_float(value, name, meaning, "> 0", lambda number: number > 0.0)
+
+
 def validate_demo_weight_decay(value: str | float) -> float:
     """DAPG's per-iteration decay lambda1 of the demonstration weight, checked to lie in (0, 1]."""
     return _bounded_float(value, "demo weight decay", "DAPG lambda1", "in (0, 1]", lambda decay: 0.0 < decay <= 1.0)

@@ -61,7 +61,8 @@ from mjx_irl.envs import TASKS as ADROIT_TASKS
 from mjx_irl.irl.config import METHODS as IRL_METHODS
 from mjx_irl.irl.config import IRLConfig, IRLHyperparams
 from mjx_irl.rl.bc import BCConfig
-from mjx_irl.rl.npg import DAPGConfig
+from mjx_irl.rl.npg import CG_INITIAL_GUESSES, DAPGConfig, NPGConfig
+from mjx_irl.rl.policy import PolicyConfig
 
 PROG = "python -m mjx_irl.run"
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -123,6 +124,9 @@ class RunOptions:
       demo_weight, demo_weight_decay: DAPG's lambda0 and lambda1 (``DAPGConfig``), None for its defaults.
       evaluation_episodes: mean-action episodes per iteration and member (``TrainConfig.evaluation_episodes``).
       bc_epochs: epochs of the behaviour-cloning warm start (``BCConfig.epochs``), None for its default.
+      exploration_std: the clone's action std (``BCConfig.exploration_std``), None for the demo actions' std.
+      min_log_std: the policy's log-std floor (``PolicyConfig.min_log_std``), None for its default.
+      cg_initial_guess, cg_iterations: the NPG step's CG (``NPGConfig``), None for its defaults.
     """
 
     task: str
@@ -144,6 +148,10 @@ class RunOptions:
     demo_weight_decay: float | None = None
     evaluation_episodes: int = 0  # runs before 2026-12-17's eighth session have no entry: none
     bc_epochs: int | None = None  # runs before 2026-12-17's ninth session have no entry: BCConfig's default
+    exploration_std: float | None = None  # runs before 2026-12-18 have none of these four: the config defaults
+    min_log_std: float | None = None
+    cg_initial_guess: str | None = None
+    cg_iterations: int | None = None
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunOptions:
@@ -215,6 +223,14 @@ def _nonnegative_int(text: str) -> int:
     return _int_at_least(text, 0)
 
 
+def _exploration_std(text: str) -> float:
+    return cli.validate_positive(text, "--exploration-std", "the clone's action std")
+
+
+def _min_log_std(text: str) -> float:
+    return cli.validate_finite(text, "--min-log-std")
+
+
 def _task(text: str) -> str:
     if text not in ADROIT_TASKS + TEST_TASKS:
         raise UsageError(f"unknown task {text!r}; expected one of {', '.join(ADROIT_TASKS)}")
@@ -284,6 +300,18 @@ def build_parser() -> argparse.ArgumentParser:
     add("--bc-epochs", type=_positive_int, metavar="N",
         help=f"epochs of the behaviour-cloning warm start on the demonstrations. Default {BCConfig.epochs} "
              "(DAPG paper and hand_dapg dapg.txt bc_epochs; their pen used 1)")
+    add("--exploration-std", type=_exploration_std, metavar="STD",
+        help="the behaviour clone's action std in every dim, instead of the demo actions' std (hand_dapg). "
+             "Below exp(--min-log-std) it needs the floor lowered too. Default: the demo actions' std")
+    add("--min-log-std", type=_min_log_std, metavar="LOG_STD",
+        help=f"floor of the policy's log std. Default {PolicyConfig.min_log_std} (mjrl gaussian_mlp.py "
+             "min_log_std: std 0.05)")
+    add("--cg-start", dest="cg_initial_guess", choices=CG_INITIAL_GUESSES,
+        help="first iterate of the NPG step's conjugate gradient: gradient (x0 = g, mjrl npg_cg.py; the "
+             "default) or zero (x0 = 0: the step keeps its KL however far CG is from the solution, which "
+             "matters at a small std, mjx_irl/rl/npg.py)")
+    add("--cg-iterations", type=_positive_int, metavar="N",
+        help=f"conjugate-gradient iterations of the NPG step. Default {NPGConfig.cg_iterations} (mjrl npg_cg.py)")
     add("--seed", type=int, help=f"PRNG seed. Default {train.TrainConfig.seed} (hand_dapg dapg.txt)")
     add("--seeds", type=cli.parse_seeds,
         help="train several seeds at once, vmapped, e.g. 0-4 or 0,2,5 (replaces --seed)")
@@ -380,8 +408,17 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         _rejects(not shipped.is_file(), f"no shipped demonstrations for {task} ({shipped} is missing); "
                                         "pass --demos PATH")
         demos = str(shipped)
-    _rejects(demos is None and "bc_epochs" in flags,
-             f"--bc-epochs: method {method} without --demos has no behaviour-cloning warm start")
+    for flag, name in (("--bc-epochs", "bc_epochs"), ("--exploration-std", "exploration_std")):
+        _rejects(demos is None and name in flags,
+                 f"{flag}: method {method} without --demos has no behaviour-cloning warm start")
+    exploration_std = flags.get("exploration_std")
+    min_log_std = flags.get("min_log_std", PolicyConfig.min_log_std)
+    if exploration_std is not None:
+        log_std = math.log(exploration_std)
+        _rejects(log_std < min_log_std,
+                 f"--exploration-std {exploration_std:g} (log {log_std:.3g}) is below the log-std floor "
+                 f"{min_log_std:g}, which would raise it to {math.exp(min_log_std):.3g}: pass --min-log-std "
+                 f"{math.floor(log_std * 100) / 100:g} or lower")
     return RunOptions(
         task=task,
         method=method,
@@ -402,6 +439,10 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         demo_weight_decay=flags.get("demo_weight_decay"),
         evaluation_episodes=flags.get("evaluation_episodes", preset.evaluation_episodes),
         bc_epochs=flags.get("bc_epochs"),
+        exploration_std=exploration_std,
+        min_log_std=flags.get("min_log_std"),
+        cg_initial_guess=flags.get("cg_initial_guess"),
+        cg_iterations=flags.get("cg_iterations"),
     )
 
 
@@ -449,8 +490,12 @@ def train_config_of(options: RunOptions) -> train.TrainConfig:
         fields["irl"] = irl_config_of(options)
     dapg = {"lambda0": options.demo_weight, "lambda1": options.demo_weight_decay}
     fields["dapg"] = DAPGConfig(**{name: value for name, value in dapg.items() if value is not None})
-    if options.bc_epochs is not None:
-        fields["bc"] = BCConfig(epochs=options.bc_epochs)
+    bc = {"epochs": options.bc_epochs, "exploration_std": options.exploration_std}
+    fields["bc"] = BCConfig(**{name: value for name, value in bc.items() if value is not None})
+    if options.min_log_std is not None:
+        fields["policy"] = PolicyConfig(min_log_std=options.min_log_std)
+    npg = {"cg_initial_guess": options.cg_initial_guess, "cg_iterations": options.cg_iterations}
+    fields["npg"] = NPGConfig(**{name: value for name, value in npg.items() if value is not None})
     return train.TrainConfig(**fields)
 
 

@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from mjx_irl.rl.bc import BCConfig, behavior_cloning
 from mjx_irl.rl.policy import PolicyConfig, init_policy, mean_action
@@ -50,3 +51,18 @@ def test_bc_without_action_transform_keeps_output_identity_and_log_std():
     np.testing.assert_array_equal(np.asarray(cloned.trainable["log_std"]), np.asarray(params.trainable["log_std"]))
     np.testing.assert_allclose(np.asarray(cloned.transform.in_scale), obs.std(0), rtol=1e-4)
     assert float(metrics["bc_loss_after"]) < float(metrics["bc_loss_before"])
+
+
+def test_bc_exploration_std_sets_every_dim_and_leaves_the_mean_fit_unchanged():
+    obs, actions = linear_teacher_data(512, seed=3)
+    params = init_policy(PolicyConfig(), jax.random.PRNGKey(0), OBS, ACT)
+    key = jax.random.PRNGKey(1)
+    plain, _ = jax.jit(lambda p, k: behavior_cloning(BCConfig(epochs=2), p, obs, actions, k))(params, key)
+    config = BCConfig(epochs=2, exploration_std=0.01)
+    narrow, _ = jax.jit(lambda p, k: behavior_cloning(config, p, obs, actions, k))(params, key)
+    np.testing.assert_allclose(np.exp(np.asarray(narrow.trainable["log_std"])), np.full(ACT, 0.01), rtol=1e-6)
+    # The MSE does not see log_std, so the same key gives the same clone of the mean.
+    np.testing.assert_array_equal(np.asarray(mean_action(narrow, obs)), np.asarray(mean_action(plain, obs)))
+    np.testing.assert_array_equal(np.asarray(narrow.transform.out_scale), np.asarray(plain.transform.out_scale))
+    with pytest.raises(ValueError, match="exploration_std"):
+        BCConfig(exploration_std=0.0)

@@ -118,13 +118,14 @@ def dense_reference_step(params, obs, actions, advantages, delta, damping, demo=
     return alpha * x
 
 
-@pytest.mark.parametrize("with_demos", [False, True])
-def test_npg_step_matches_dense_reference(with_demos):
+@pytest.mark.parametrize("with_demos,initial_guess", [(False, "gradient"), (True, "gradient"), (True, "zero")])
+def test_npg_step_matches_dense_reference(with_demos, initial_guess):
     params = tiny_policy()
     obs, actions, advantages = tiny_batch(params)
     # Damping 1e-2 and many CG iterations make the float32 CG solve accurate, so this checks the update rule
-    # (gradient weighting, step size) rather than CG's truncation.
-    config = NPGConfig(normalized_step_size=0.05, cg_iterations=200, cg_damping=1e-2, cg_residual_tol=0.0)
+    # (gradient weighting, step size) rather than CG's truncation; then CG's start does not matter.
+    config = NPGConfig(normalized_step_size=0.05, cg_iterations=200, cg_damping=1e-2, cg_residual_tol=0.0,
+                       cg_initial_guess=initial_guess)
     demo = None
     if with_demos:
         demo_obs = jax.random.normal(jax.random.PRNGKey(11), (40, OBS))
@@ -156,6 +157,45 @@ def test_npg_step_kl_is_half_the_normalized_step_size():
     kls = np.asarray(jax.jit(jax.vmap(step_kl))(deltas))
     for delta, tolerance, kl in zip([0.1, 0.001], [0.3, 0.1], kls):
         assert abs(kl - delta / 2) < tolerance * delta / 2, (delta, kl)
+
+
+def test_truncated_cg_from_zero_keeps_the_quadratic_identity():
+    # From x_0 = 0, every CG iterate minimises 1/2 x^T A x - b^T x over a Krylov space containing itself, so
+    # x_k^T A x_k = b^T x_k at every k, solved or not; from x_0 = b it does not hold. Condition number 1e4.
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(40, 40)))
+    a = jnp.asarray((q * np.geomspace(1.0, 1e4, 40)) @ q.T, jnp.float32)
+    b = jnp.asarray(rng.normal(size=40), jnp.float32)
+    for iterations in (1, 3, 8):
+        x, _ = conjugate_gradient(lambda v: a @ v, b, jnp.zeros(40), iterations, 0.0)
+        np.testing.assert_allclose(float(x @ a @ x), float(b @ x), rtol=1e-3)
+        x_from_b, _ = conjugate_gradient(lambda v: a @ v, b, b, iterations, 0.0)
+        assert float(x_from_b @ a @ x_from_b) > 10 * abs(float(b @ x_from_b)), iterations
+
+
+def test_npg_step_from_zero_keeps_the_kl_at_a_small_std():
+    # The Fisher of the mean grows as 1/std^2. At std 0.01 (Fisher ~1e4) mjrl's start x_0 = g leaves a
+    # residual of size F g that 3 CG iterations cannot remove, so x^T F x >> g^T x and the step normalised
+    # by g^T x overshoots the KL delta / 2 many times over (relocate at 10 iterations: KL 18 for 0.05,
+    # experiments/RESULTS.md 2026-12-18). From x_0 = 0 the KL stays at delta / 2 (30 %, as the test above).
+    params = tiny_policy()
+    params = params.replace(trainable={**params.trainable, "log_std": jnp.log(jnp.array([0.01, 0.02]))})
+    obs, actions, advantages = tiny_batch(params, n=512)
+    delta = 0.1
+
+    def step_kl(initial_guess):
+        config = NPGConfig(normalized_step_size=delta, cg_iterations=3, cg_initial_guess=initial_guess)
+        return float(jax.jit(lambda p: npg_step(config, p, obs, actions, advantages)[1]["mean_kl"])(params))
+
+    assert step_kl("gradient") > 10 * delta / 2
+    assert abs(step_kl("zero") - delta / 2) < 0.3 * delta / 2
+
+
+def test_npg_config_rejects_an_unknown_initial_guess():
+    with pytest.raises(ValueError, match="cg_initial_guess"):
+        NPGConfig(cg_initial_guess="previous")
+    with pytest.raises(ValueError, match="cg_iterations"):
+        NPGConfig(cg_iterations=0)
 
 
 def test_dapg_demo_weight_decays_with_traced_iteration():

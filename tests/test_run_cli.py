@@ -90,7 +90,7 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
     for flag in ("--task", "--method", "--beta", "--omega", "--mask", "--seed", "--seeds", "--iterations",
                  "--num-envs", "--demos", "--out", "--resume", "--overwrite", "--checkpoint-every",
                  "--fixed-reward", "--sweep", "--preset", "--sweep-chunk", "--demo-weight", "--demo-weight-decay",
-                 "--bc-epochs"):
+                 "--bc-epochs", "--exploration-std", "--min-log-std", "--cg-start", "--cg-iterations"):
         assert flag in text, flag
     # the defaults, with where they come from
     for fragment in ("Default 0.0 (authors' code, IRL.yaml normalization_lr)", "Default 0.2 (Orbik et al.",
@@ -98,7 +98,9 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
                      "Default assets/demos/<task>.npz", "Default runs/<task>-<method>-<YYYYmmdd-HHMMSS>",
                      "200 trajectories/iteration and 200 iterations", "paper on a GPU, else cpu-smoke",
                      "Default 0.1 (DAPG paper; the IRL authors' code", "Default 0.95 (DAPG paper",
-                     "Default 5 (DAPG paper and hand_dapg dapg.txt bc_epochs"):
+                     "Default 5 (DAPG paper and hand_dapg dapg.txt bc_epochs",
+                     "Default -3.0 (mjrl gaussian_mlp.py min_log_std", "Default 10 (mjrl npg_cg.py)",
+                     "gradient (x0 = g, mjrl npg_cg.py; the default)"):
         assert fragment in text, fragment
     assert "point_mass" not in text and "sleep" not in text  # the test hooks stay hidden
 
@@ -149,6 +151,30 @@ def test_bc_epochs_flag_reaches_the_warm_start_and_old_configs_keep_its_default(
     assert default.bc_epochs is None and run.train_config_of(default).bc == BCConfig()
     stored = runlog.config_to_json(default)
     del stored["bc_epochs"]  # a config.json written before the flag existed
+    assert run.RunOptions.from_json(stored) == default
+
+
+def test_small_std_flags_reach_the_configs_and_old_configs_keep_their_defaults():
+    from mjx_irl.rl.bc import BCConfig
+    from mjx_irl.rl.npg import NPGConfig
+    from mjx_irl.rl.policy import PolicyConfig
+
+    parser = run.build_parser()
+    argv = ["--task", "relocate", "--method", "dapg"]
+    flags = ["--exploration-std", "0.01", "--min-log-std", "-5", "--cg-start", "zero", "--cg-iterations", "30"]
+    config = run.train_config_of(run.resolve_options(parser.parse_args(argv + flags), None, "cpu"))
+    assert config.bc == BCConfig(exploration_std=0.01)
+    assert config.policy == PolicyConfig(min_log_std=-5.0)
+    assert config.npg == NPGConfig(cg_initial_guess="zero", cg_iterations=30)
+    # An exploration std above the default floor needs no other flag.
+    wide = run.resolve_options(parser.parse_args(argv + ["--exploration-std", "0.1"]), None, "cpu")
+    assert run.train_config_of(wide).policy == PolicyConfig()
+    default = run.resolve_options(parser.parse_args(argv), None, "cpu")
+    config = run.train_config_of(default)
+    assert (config.bc, config.policy, config.npg) == (BCConfig(), PolicyConfig(), NPGConfig())
+    stored = runlog.config_to_json(default)
+    for name in ("exploration_std", "min_log_std", "cg_initial_guess", "cg_iterations"):
+        del stored[name]  # a config.json written before the flags existed
     assert run.RunOptions.from_json(stored) == default
 
 
@@ -259,6 +285,14 @@ BAD_INPUT = [
     ("zero bc epochs", ["--task", "door", "--bc-epochs", "0"], ["--bc-epochs", "at least 1"]),
     ("bc epochs without demos", ["--task", "door", "--method", "npg", "--bc-epochs", "3"],
      ["--bc-epochs", "no behaviour-cloning warm start"]),
+    ("exploration std below the floor", ["--task", "door", "--exploration-std", "0.01"],
+     ["--exploration-std 0.01", "below the log-std floor -3", "--min-log-std -4.61"]),
+    ("exploration std 0", ["--task", "door", "--exploration-std", "0"], ["--exploration-std", "must be > 0"]),
+    ("exploration std without demos", ["--task", "door", "--method", "npg", "--exploration-std", "0.1"],
+     ["--exploration-std", "no behaviour-cloning warm start"]),
+    ("min log std not a number", ["--task", "door", "--min-log-std", "low"], ["--min-log-std", "not a number"]),
+    ("unknown cg start", ["--task", "door", "--cg-start", "previous"], ["--cg-start", "invalid choice"]),
+    ("zero cg iterations", ["--task", "door", "--cg-iterations", "0"], ["--cg-iterations", "at least 1"]),
     ("negative eval episodes", ["--task", "door", "--eval-episodes", "-1"], ["--eval-episodes", "at least 0"]),
     ("no task", [], ["--task is required"]),
     ("resume without out", ["--task", "door", "--resume"], ["--resume needs --out"]),

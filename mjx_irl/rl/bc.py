@@ -12,6 +12,11 @@ steps on
 
 over minibatches drawn with replacement (mjrl ``np.random.choice``). Only the network weights move; the
 MSE does not depend on log_std.
+
+``exploration_std`` replaces that data log_std by log(exploration_std) in every dim, for a clone whose
+behaviour does not survive the demo actions' spread as per-step noise (relocate: no sampled episode
+succeeds at a std of 0.02 or more, a quarter at 0.01; experiments/RESULTS.md, 2026-12-18). A std below
+exp(``PolicyConfig.min_log_std``) needs that floor lowered too, or the warm start's floor raises it.
 """
 
 from __future__ import annotations
@@ -31,6 +36,12 @@ class BCConfig:
     batch_size: int = 32  # hand_dapg dapg.txt bc_batch_size
     learning_rate: float = 1e-3  # hand_dapg dapg.txt bc_learn_rate
     set_action_transform: bool = True  # hand_dapg job_script.py: out_shift/out_scale and log_std from demo actions
+    # None: keep the log_std above (hand_dapg); a number: the clone's std in every action dim (module docstring)
+    exploration_std: float | None = None
+
+    def __post_init__(self):
+        if self.exploration_std is not None and not self.exploration_std > 0.0:
+            raise ValueError(f"exploration_std must be > 0 (or None), got {self.exploration_std}")
 
 
 def demo_transform(
@@ -75,6 +86,8 @@ def behavior_cloning(
     trainable = dict(params.trainable)
     if config.set_action_transform:
         trainable["log_std"] = jnp.log(transform.out_scale + 1e-12)
+    if config.exploration_std is not None:
+        trainable["log_std"] = jnp.full_like(trainable["log_std"], jnp.log(config.exploration_std))
     params = params.replace(trainable=trainable, transform=transform)
 
     optimizer = optax.adam(config.learning_rate)

@@ -19,6 +19,14 @@ Update (one iteration)::
 Since KL(theta + s) ~= 1/2 s^T F s, the step's KL is about 1/2 alpha^2 x^T F x ~= delta / 2: mjrl calls
 delta the "normalized step size ... twice the desired KL distance". The 1e-2 factor of DAPG and the scale
 of g cancel in alpha x; they only matter through CG's residual tolerance, kept for fidelity.
+
+That KL holds only while g^T x ~= x^T F x, i.e. while CG has nearly solved the system. mjrl's start x_0 = g
+leaves the residual r_0 = g - F g, of the size of F g: harmless while F's eigenvalues are O(1-10) (a
+policy std of 0.3), but the mean's Fisher grows as 1/std^2, and at std 0.01 ten iterations end with
+||F x - g|| ~ 400 ||g|| and x^T F x ~ 400 g^T x, so the step takes a KL of ~18 instead of 0.05 (relocate,
+experiments/RESULTS.md, 2026-12-18). From x_0 = 0 every CG iterate has x^T F x = g^T x exactly (in exact
+arithmetic: x_k minimises 1/2 x^T F x - g^T x over a Krylov space that contains x_k itself), so the
+normalised step takes KL delta / 2 however few iterations ran: ``cg_initial_guess="zero"``.
 """
 
 from __future__ import annotations
@@ -34,15 +42,25 @@ from mjx_irl.rl.policy import PolicyParams, log_prob, mean_kl
 
 # mjrl dapg.py multiplies all DAPG sample weights by this constant.
 DAPG_WEIGHT_SCALE = 1e-2
+# CG's first iterate x_0: the gradient (mjrl) or zero (NPGConfig.cg_initial_guess).
+CG_INITIAL_GUESSES = ("gradient", "zero")
 
 
 @dataclasses.dataclass(frozen=True)
 class NPGConfig:
     normalized_step_size: float = 0.1  # DAPG paper (Rajeswaran et al. 2018); hand_dapg's example dapg.txt uses 0.05
     cg_iterations: int = 10  # mjrl npg_cg.py FIM_invert_args['iters']
+    # "gradient": x_0 = g (mjrl npg_cg.py, cg_solve(..., x_0=vpg_grad)); "zero": x_0 = 0 (module docstring)
+    cg_initial_guess: str = "gradient"
     cg_damping: float = 1e-4  # mjrl npg_cg.py FIM_invert_args['damping'], F v + damping v
     cg_residual_tol: float = 1e-10  # mjrl cg_solve.py residual_tol (on r^T r)
     advantage_eps: float = 1e-6  # mjrl process_samples / dapg.py: (A - mean) / (std + 1e-6)
+
+    def __post_init__(self):
+        if self.cg_initial_guess not in CG_INITIAL_GUESSES:
+            raise ValueError(f"cg_initial_guess must be one of {CG_INITIAL_GUESSES}, got {self.cg_initial_guess!r}")
+        if self.cg_iterations < 1:
+            raise ValueError(f"cg_iterations must be >= 1, got {self.cg_iterations}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,7 +189,9 @@ def npg_step(
         )
 
     fvp = fisher_vector_product_fn(params, obs, config.cg_damping)
-    direction, residual = conjugate_gradient(fvp, gradient, gradient, config.cg_iterations, config.cg_residual_tol)
+    initial_guess = gradient if config.cg_initial_guess == "gradient" else jnp.zeros_like(gradient)
+    direction, residual = conjugate_gradient(fvp, gradient, initial_guess, config.cg_iterations,
+                                             config.cg_residual_tol)
     g_finv_g = jnp.dot(gradient, direction)
     step_size = jnp.sqrt(jnp.abs(config.normalized_step_size / (g_finv_g + 1e-20)))
 
