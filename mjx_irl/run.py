@@ -127,6 +127,7 @@ class RunOptions:
       exploration_std: the clone's action std (``BCConfig.exploration_std``), None for the demo actions' std.
       min_log_std: the policy's log-std floor (``PolicyConfig.min_log_std``), None for its default.
       cg_initial_guess, cg_iterations: the NPG step's CG (``NPGConfig``), None for its defaults.
+      npg_step_size: the NPG step's normalised step size delta (``NPGConfig``), None for its default.
     """
 
     task: str
@@ -148,10 +149,11 @@ class RunOptions:
     demo_weight_decay: float | None = None
     evaluation_episodes: int = 0  # runs before 2026-12-17's eighth session have no entry: none
     bc_epochs: int | None = None  # runs before 2026-12-17's ninth session have no entry: BCConfig's default
-    exploration_std: float | None = None  # runs before 2026-12-18 have none of these four: the config defaults
+    exploration_std: float | None = None  # runs before 2026-12-18 have none of these five: the config defaults
     min_log_std: float | None = None
     cg_initial_guess: str | None = None
     cg_iterations: int | None = None
+    npg_step_size: float | None = None
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunOptions:
@@ -225,6 +227,10 @@ def _nonnegative_int(text: str) -> int:
 
 def _exploration_std(text: str) -> float:
     return cli.validate_positive(text, "--exploration-std", "the clone's action std")
+
+
+def _npg_step_size(text: str) -> float:
+    return cli.validate_positive(text, "--npg-step-size", "the normalised NPG step size")
 
 
 def _min_log_std(text: str) -> float:
@@ -312,6 +318,9 @@ def build_parser() -> argparse.ArgumentParser:
              "matters at a small std, mjx_irl/rl/npg.py)")
     add("--cg-iterations", type=_positive_int, metavar="N",
         help=f"conjugate-gradient iterations of the NPG step. Default {NPGConfig.cg_iterations} (mjrl npg_cg.py)")
+    add("--npg-step-size", type=_npg_step_size, metavar="DELTA",
+        help=f"normalised step size delta of the NPG step (its KL is about delta / 2). Default "
+             f"{NPGConfig.normalized_step_size} (DAPG paper)")
     add("--seed", type=int, help=f"PRNG seed. Default {train.TrainConfig.seed} (hand_dapg dapg.txt)")
     add("--seeds", type=cli.parse_seeds,
         help="train several seeds at once, vmapped, e.g. 0-4 or 0,2,5 (replaces --seed)")
@@ -443,6 +452,7 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         min_log_std=flags.get("min_log_std"),
         cg_initial_guess=flags.get("cg_initial_guess"),
         cg_iterations=flags.get("cg_iterations"),
+        npg_step_size=flags.get("npg_step_size"),
     )
 
 
@@ -494,7 +504,8 @@ def train_config_of(options: RunOptions) -> train.TrainConfig:
     fields["bc"] = BCConfig(**{name: value for name, value in bc.items() if value is not None})
     if options.min_log_std is not None:
         fields["policy"] = PolicyConfig(min_log_std=options.min_log_std)
-    npg = {"cg_initial_guess": options.cg_initial_guess, "cg_iterations": options.cg_iterations}
+    npg = {"cg_initial_guess": options.cg_initial_guess, "cg_iterations": options.cg_iterations,
+           "normalized_step_size": options.npg_step_size}
     fields["npg"] = NPGConfig(**{name: value for name, value in npg.items() if value is not None})
     return train.TrainConfig(**fields)
 

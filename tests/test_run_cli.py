@@ -90,7 +90,7 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
     for flag in ("--task", "--method", "--beta", "--omega", "--mask", "--seed", "--seeds", "--iterations",
                  "--num-envs", "--demos", "--out", "--resume", "--overwrite", "--checkpoint-every",
                  "--fixed-reward", "--sweep", "--preset", "--sweep-chunk", "--demo-weight", "--demo-weight-decay",
-                 "--bc-epochs", "--exploration-std", "--min-log-std", "--cg-start", "--cg-iterations"):
+                 "--bc-epochs", "--exploration-std", "--min-log-std", "--cg-start", "--cg-iterations", "--npg-step-size"):
         assert flag in text, flag
     # the defaults, with where they come from
     for fragment in ("Default 0.0 (authors' code, IRL.yaml normalization_lr)", "Default 0.2 (Orbik et al.",
@@ -100,7 +100,7 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
                      "Default 0.1 (DAPG paper; the IRL authors' code", "Default 0.95 (DAPG paper",
                      "Default 5 (DAPG paper and hand_dapg dapg.txt bc_epochs",
                      "Default -3.0 (mjrl gaussian_mlp.py min_log_std", "Default 10 (mjrl npg_cg.py)",
-                     "gradient (x0 = g, mjrl npg_cg.py; the default)"):
+                     "gradient (x0 = g, mjrl npg_cg.py; the default)", "Default 0.1 (DAPG paper)"):
         assert fragment in text, fragment
     assert "point_mass" not in text and "sleep" not in text  # the test hooks stay hidden
 
@@ -161,11 +161,12 @@ def test_small_std_flags_reach_the_configs_and_old_configs_keep_their_defaults()
 
     parser = run.build_parser()
     argv = ["--task", "relocate", "--method", "dapg"]
-    flags = ["--exploration-std", "0.01", "--min-log-std", "-5", "--cg-start", "zero", "--cg-iterations", "30"]
+    flags = ["--exploration-std", "0.01", "--min-log-std", "-5", "--cg-start", "zero", "--cg-iterations", "30",
+             "--npg-step-size", "0.5"]
     config = run.train_config_of(run.resolve_options(parser.parse_args(argv + flags), None, "cpu"))
     assert config.bc == BCConfig(exploration_std=0.01)
     assert config.policy == PolicyConfig(min_log_std=-5.0)
-    assert config.npg == NPGConfig(cg_initial_guess="zero", cg_iterations=30)
+    assert config.npg == NPGConfig(cg_initial_guess="zero", cg_iterations=30, normalized_step_size=0.5)
     # An exploration std above the default floor needs no other flag.
     wide = run.resolve_options(parser.parse_args(argv + ["--exploration-std", "0.1"]), None, "cpu")
     assert run.train_config_of(wide).policy == PolicyConfig()
@@ -173,7 +174,7 @@ def test_small_std_flags_reach_the_configs_and_old_configs_keep_their_defaults()
     config = run.train_config_of(default)
     assert (config.bc, config.policy, config.npg) == (BCConfig(), PolicyConfig(), NPGConfig())
     stored = runlog.config_to_json(default)
-    for name in ("exploration_std", "min_log_std", "cg_initial_guess", "cg_iterations"):
+    for name in ("exploration_std", "min_log_std", "cg_initial_guess", "cg_iterations", "npg_step_size"):
         del stored[name]  # a config.json written before the flags existed
     assert run.RunOptions.from_json(stored) == default
 
@@ -292,6 +293,7 @@ BAD_INPUT = [
      ["--exploration-std", "no behaviour-cloning warm start"]),
     ("min log std not a number", ["--task", "door", "--min-log-std", "low"], ["--min-log-std", "not a number"]),
     ("unknown cg start", ["--task", "door", "--cg-start", "previous"], ["--cg-start", "invalid choice"]),
+    ("negative npg step size", ["--task", "door", "--npg-step-size", "-0.1"], ["--npg-step-size", "must be > 0"]),
     ("zero cg iterations", ["--task", "door", "--cg-iterations", "0"], ["--cg-iterations", "at least 1"]),
     ("negative eval episodes", ["--task", "door", "--eval-episodes", "-1"], ["--eval-episodes", "at least 0"]),
     ("no task", [], ["--task is required"]),
