@@ -44,6 +44,7 @@ import functools
 import hashlib
 import importlib
 import json
+import math
 import os
 import pickle
 import secrets
@@ -763,6 +764,10 @@ def _build_parser() -> argparse.ArgumentParser:
     distill.add_argument("--epochs", type=int, default=defaults.bc_epochs,
                          help=f"behaviour cloning epochs per round (default {defaults.bc_epochs})")
     distill.add_argument("--seed", type=int, default=defaults.seed, help=f"seed (default {defaults.seed})")
+    distill.add_argument("--action-noise-std", type=float, default=defaults.action_noise_std, metavar="STD",
+                         help="Gaussian noise added to every executed action, labels noise-free (DART, Laskey et "
+                              "al. 2017), so the policy learns to recover from exploration noise. Default "
+                              f"{defaults.action_noise_std} (DAgger as Ross et al. 2011)")
     distill.add_argument("--overwrite", action="store_true", help="replace OUT (and its .json) if they exist")
     return parser
 
@@ -883,13 +888,15 @@ def _distill_command(args: argparse.Namespace) -> tuple[Path, dict]:
 
     if min(args.rounds, args.episodes_per_round, args.seed) < 0 or args.epochs < 1:
         raise DemoError("need --rounds, --episodes-per-round and --seed >= 0 and --epochs >= 1")
+    if not (math.isfinite(args.action_noise_std) and args.action_noise_std >= 0.0):
+        raise DemoError(f"--action-noise-std must be a finite number >= 0, got {args.action_noise_std}")
     if args.out.suffix != ".npz":
         raise DemoError(f"{args.out}: the policy path must end in .npz (the history goes beside it as .json)")
     history_path = args.out.with_suffix(".json")
     for path in (args.out, history_path):
         _check_new_file(path, args.overwrite)
     config = DAggerConfig(rounds=args.rounds, episodes_per_round=args.episodes_per_round, bc_epochs=args.epochs,
-                          seed=args.seed)
+                          seed=args.seed, action_noise_std=args.action_noise_std)
     controller = scripted.CONTROLLERS[args.task]
     params, history = dagger(args.task, controller, config=config, log=lambda line: print(line, flush=True))
     policy.save_policy_npz(params, args.out)

@@ -77,6 +77,27 @@ def test_labelled_episodes_execute_the_learner_and_label_with_the_controller():
         obs, *_ = replay.step(zero)
 
 
+def test_labelled_episodes_with_action_noise_execute_the_noisy_action_and_label_noise_free():
+    """DART: the executed action is the learner's plus N(0, std^2) per dim from rng, clipped; a replay that
+    executes the same draws reaches the same states, and each label is the controller's action there."""
+    env = make_reference("relocate")
+    zero = np.zeros(30, np.float32)
+    episode = labelled_episode(env, RelocateController, lambda obs: zero, 0.0, 7, 10, np.random.default_rng(0), 0.3)
+    draws = np.random.default_rng(0)
+    replay = make_reference("relocate")
+    obs, _ = replay.reset(seed=7)
+    quiet = make_reference("relocate")
+    quiet_obs, _ = quiet.reset(seed=7)
+    for t in range(10):
+        np.testing.assert_array_equal(episode.observations[t], obs.astype(np.float32))
+        np.testing.assert_allclose(episode.expert_actions[t], RelocateController(replay).act(), atol=1e-6)
+        obs, *_ = replay.step(np.clip(np.asarray(zero + draws.normal(0.0, 0.3, 30), np.float32), -1.0, 1.0))
+        quiet_obs, *_ = quiet.step(zero)
+    assert np.abs(obs - quiet_obs).max() > 1e-3  # the noise moved the hand: the check above is not vacuous
+    with pytest.raises(ValueError, match="action_noise_std"):
+        DAggerConfig(action_noise_std=-0.1)
+
+
 def test_dagger_aggregates_one_round_and_its_evaluations_leave_the_training_alone():
     config = DAggerConfig(initial_episodes=2, rounds=1, episodes_per_round=1, bc_epochs=2, evaluation_episodes=1)
     params, history = dagger("relocate", RelocateController, config=config)
@@ -126,4 +147,7 @@ def test_distill_cli_refuses_to_overwrite_and_names_the_npz(tmp_path, capsys):
     assert (tmp_path / "policy.json").read_text() == "{}"
     assert demos.main(["distill", "--task", "relocate", "--out", str(tmp_path / "policy"), *quick]) == 2
     assert "must end in .npz" in capsys.readouterr().err
+    assert demos.main(["distill", "--task", "relocate", "--out", str(tmp_path / "p.npz"), *quick,
+                       "--action-noise-std", "-0.1"]) == 2
+    assert "--action-noise-std must be a finite number >= 0" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["policy.json"]

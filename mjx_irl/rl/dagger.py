@@ -14,6 +14,12 @@ learner itself reaches with the expert's action, in the reference env (CPU MuJoC
             expert's action there:  D_{k+1} = D_k + those pairs
     return pi_rounds = behaviour cloning on D_rounds
 
+With ``action_noise_std`` > 0 every executed action, the expert's or the learner's, gets independent Gaussian
+noise of that std before it is clipped, and the labels stay the expert's noise-free actions there: DART
+(Laskey, Lee, Fox, Dragan & Goldberg, "DART: noise injection for robust imitation learning", CoRL 2017). The
+data then cover the states a noisy policy reaches, so a clone of them can recover from exploration noise (why
+relocate needs it: experiments/RESULTS.md, warm-start section of 2026-12-18).
+
 The returned policy is a 2 x 32 tanh Gaussian MLP like DAPG's, so its own successful rollouts (``python -m
 mjx_irl.demos generate --policy``) are demonstrations a DAPG policy can clone, by construction.
 """
@@ -44,6 +50,11 @@ class DAggerConfig:
     evaluation_episodes: int = 20  # mean-action reference episodes per round; they draw no training randomness
     seed: int = 0  # initial weights, minibatches, expert-or-learner draws; learner resets 10000 + 1000 k + i
     evaluation_seed: int = 500  # evaluation resets evaluation_seed + i, apart from every training reset
+    action_noise_std: float = 0.0  # 0: DAgger as Ross et al.; > 0: DART's noise on executed actions (docstring)
+
+    def __post_init__(self):
+        if not self.action_noise_std >= 0.0:
+            raise ValueError(f"action_noise_std must be >= 0, got {self.action_noise_std}")
 
 
 @dataclasses.dataclass
@@ -56,11 +67,13 @@ class Episode:
 
 
 def labelled_episode(env, make_expert: Callable[..., Any], learner: Callable[[np.ndarray], np.ndarray],
-                     expert_share: float, reset_seed: int, horizon: int, rng: np.random.Generator) -> Episode:
+                     expert_share: float, reset_seed: int, horizon: int, rng: np.random.Generator,
+                     action_noise_std: float = 0.0) -> Episode:
     """An episode from ``env.reset(seed=reset_seed)`` that executes the expert's action with probability
     ``expert_share`` (one draw of ``rng`` per step, none when the share is 0 or 1) and ``learner(obs)``
-    otherwise, labelling every state with the expert's action. ``make_expert(env).act()`` gives the expert's
-    action (A,) for the env's current state."""
+    otherwise, plus N(0, action_noise_std^2) noise per dim (drawn from ``rng`` after the share, none when the
+    std is 0), clipped to [-1, 1]; every state is labelled with the expert's noise-free action.
+    ``make_expert(env).act()`` gives the expert's action (A,) for the env's current state."""
     obs, _ = env.reset(seed=reset_seed)
     expert = make_expert(env)
     observations, labels = [], []
@@ -71,6 +84,8 @@ def labelled_episode(env, make_expert: Callable[..., Any], learner: Callable[[np
         labels.append(label)
         use_expert = expert_share >= 1.0 or (expert_share > 0.0 and rng.random() < expert_share)
         executed = label if use_expert else learner(obs)
+        if action_noise_std > 0.0:
+            executed = executed + rng.normal(0.0, action_noise_std, np.shape(executed))
         obs, *_ = env.step(np.clip(np.asarray(executed, np.float32), -1.0, 1.0))
     return Episode(np.asarray(observations, np.float32), np.asarray(labels, np.float32))
 
@@ -122,7 +137,8 @@ def dagger(task: str, make_expert: Callable[..., Any], *, config: DAggerConfig =
         learner = lambda obs, p=params: np.asarray(policy_mean(p, jnp.asarray(obs, jnp.float32)))  # noqa: E731
         share = config.beta_decay ** (k + 1)
         for i in range(config.episodes_per_round):
-            episode = labelled_episode(env, make_expert, learner, share, 10000 + 1000 * k + i, horizon, rng)
+            episode = labelled_episode(env, make_expert, learner, share, 10000 + 1000 * k + i, horizon, rng,
+                                       config.action_noise_std)
             observations.append(episode.observations)
             actions.append(episode.expert_actions)
     raise AssertionError("unreachable")
