@@ -23,7 +23,7 @@ of g cancel in alpha x; they only matter through CG's residual tolerance, kept f
 That KL holds only while g^T x ~= x^T F x, i.e. while CG has nearly solved the system. mjrl's start x_0 = g
 leaves the residual r_0 = g - F g, of the size of F g: harmless while F's eigenvalues are O(1-10) (a
 policy std of 0.3), but the mean's Fisher grows as 1/std^2, and at std 0.01 ten iterations end with
-||F x - g|| ~ 400 ||g|| and x^T F x ~ 400 g^T x, so the step takes a KL of ~18 instead of 0.05 (relocate,
+||F x - g|| ~ 430 ||g|| and x^T F x ~ 380 g^T x, so the step takes a KL of ~18 instead of 0.05 (relocate,
 experiments/RESULTS.md, 2026-12-18). From x_0 = 0 every CG iterate has x^T F x = g^T x exactly (in exact
 arithmetic: x_k minimises 1/2 x^T F x - g^T x over a Krylov space that contains x_k itself), so the
 normalised step takes KL delta / 2 however few iterations ran: ``cg_initial_guess="zero"``.
