@@ -284,14 +284,14 @@ def validate_demo_weight(value: str | float) -> float:
     return _bounded_float(value, "demo weight", "DAPG lambda0", ">= 0", lambda weight: weight >= 0.0)
 
 
-def validate_finite(value: str | float, name: str) -> float:
-    """Any finite float (``functools.partial`` it into an argparse ``type``)."""
-    return _parse_float(value, name) if isinstance(value, str) else _parse_float(str(value), name)
+def validate_negative(value: str | float, name: str, meaning: str) -> float:
+    """A finite float < 0, else UsageError naming ``name``."""
+    return _bounded_float(value, name, meaning, "< 0", lambda number: math.isfinite(number) and number < 0.0)
 
 
 def validate_positive(value: str | float, name: str, meaning: str) -> float:
-    """A float > 0 (``functools.partial`` it into an argparse ``type``)."""
-    return _bounded_float(value, name, meaning, "> 0", lambda number: number > 0.0)
+    """A finite float > 0, else UsageError naming ``name``."""
+    return _bounded_float(value, name, meaning, "> 0", lambda number: math.isfinite(number) and number > 0.0)
 
 
 def validate_demo_weight_decay(value: str | float) -> float:

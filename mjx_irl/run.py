@@ -234,7 +234,8 @@ def _npg_step_size(text: str) -> float:
 
 
 def _min_log_std(text: str) -> float:
-    return cli.validate_finite(text, "--min-log-std")
+    # below 0: the floor must lie under a fresh policy's std of 1 (PolicyConfig.init_log_std)
+    return cli.validate_negative(text, "--min-log-std", "the policy's log-std floor")
 
 
 def _task(text: str) -> str:
@@ -846,6 +847,15 @@ def report(run_dir: runlog.RunDir, config: RunConfig, table: list[dict[str, Any]
 # main
 
 
+def _with_defaults(defaults: Mapping[str, Any], saved: Mapping[str, Any]) -> dict[str, Any]:
+    """``saved`` with every key it lacks taken from ``defaults``, recursively into dicts both have."""
+    merged = {**defaults, **saved}
+    for name, value in saved.items():
+        if isinstance(value, Mapping) and isinstance(defaults.get(name), Mapping):
+            merged[name] = _with_defaults(defaults[name], value)
+    return merged
+
+
 def load_run_config(run_dir: str | Path) -> tuple[RunOptions, dict[str, Any]]:
     """The options and the whole ``config.json`` of an existing run directory (``UsageError`` if there is none)."""
     config_json = runlog.RunDir(Path(run_dir).expanduser().absolute()).config_json
@@ -854,10 +864,11 @@ def load_run_config(run_dir: str | Path) -> tuple[RunOptions, dict[str, Any]]:
         saved = json.loads(config_json.read_text(encoding="utf-8"))
         options = RunOptions.from_json(saved["options"])
         # Options and trainer fields added since the run started (cone, 2026-12-15; evaluation_episodes,
-        # 2026-12-17) take their defaults, which the run had.
+        # 2026-12-17; npg.cg_initial_guess and bc.exploration_std, 2026-12-18) take their defaults, which the
+        # run had; nested configs are filled field by field.
         trainer_defaults = runlog.config_to_json(train.TrainConfig())
         return options, {**saved, "options": runlog.config_to_json(options),
-                         "train": {**trainer_defaults, **saved["train"]}}
+                         "train": _with_defaults(trainer_defaults, saved["train"])}
     except (ValueError, KeyError, TypeError) as error:
         raise UsageError(f"{config_json} is not a run configuration of this version ({error})") from None
 

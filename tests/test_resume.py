@@ -69,9 +69,13 @@ def test_stop_and_resume_equals_the_uninterrupted_run_bit_for_bit(tmp_path, demo
     status, _, _ = call(ours(demos, out, "--iterations", 2), capsys)
     assert status == 0 and len(jsonl_rows(out)) == 2
     # As a run started before --cone and --eval-episodes existed: its config.json has no options.cone (resumed
-    # as pyramidal) and no options.evaluation_episodes or train.evaluation_episodes (resumed as none).
+    # as pyramidal) and no options.evaluation_episodes or train.evaluation_episodes (resumed as none); nor,
+    # from before 2026-12-18, the nested train.npg.cg_initial_guess and train.bc.exploration_std or their flags.
     config = json.loads((out / "config.json").read_text())
     del config["options"]["cone"], config["options"]["evaluation_episodes"], config["train"]["evaluation_episodes"]
+    del config["train"]["npg"]["cg_initial_guess"], config["train"]["bc"]["exploration_std"]
+    for name in ("exploration_std", "min_log_std", "cg_initial_guess", "cg_iterations", "npg_step_size"):
+        del config["options"][name]
     (out / "config.json").write_text(json.dumps(config))
     status, stdout, _ = call(["--resume", "--out", out, "--iterations", ITERATIONS], capsys)
     assert status == 0 and f"resuming {out} from iteration 2" in stdout

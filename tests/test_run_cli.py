@@ -292,6 +292,7 @@ BAD_INPUT = [
     ("exploration std without demos", ["--task", "door", "--method", "npg", "--exploration-std", "0.1"],
      ["--exploration-std", "no behaviour-cloning warm start"]),
     ("min log std not a number", ["--task", "door", "--min-log-std", "low"], ["--min-log-std", "not a number"]),
+    ("min log std not below 0", ["--task", "door", "--min-log-std", "800"], ["--min-log-std", "must be < 0"]),
     ("unknown cg start", ["--task", "door", "--cg-start", "previous"], ["--cg-start", "invalid choice"]),
     ("negative npg step size", ["--task", "door", "--npg-step-size", "-0.1"], ["--npg-step-size", "must be > 0"]),
     ("zero cg iterations", ["--task", "door", "--cg-iterations", "0"], ["--cg-iterations", "at least 1"]),

@@ -22,6 +22,7 @@ exp(``PolicyConfig.min_log_std``) needs that floor lowered too, or the warm star
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -40,8 +41,8 @@ class BCConfig:
     exploration_std: float | None = None
 
     def __post_init__(self):
-        if self.exploration_std is not None and not self.exploration_std > 0.0:
-            raise ValueError(f"exploration_std must be > 0 (or None), got {self.exploration_std}")
+        if self.exploration_std is not None and not (math.isfinite(self.exploration_std) and self.exploration_std > 0):
+            raise ValueError(f"exploration_std must be finite and > 0 (or None), got {self.exploration_std}")
 
 
 def demo_transform(

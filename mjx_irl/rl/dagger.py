@@ -27,6 +27,7 @@ mjx_irl.demos generate --policy``) are demonstrations a DAPG policy can clone, b
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from typing import Any, Callable
 
@@ -53,8 +54,8 @@ class DAggerConfig:
     action_noise_std: float = 0.0  # 0: DAgger as Ross et al.; > 0: DART's noise on executed actions (docstring)
 
     def __post_init__(self):
-        if not self.action_noise_std >= 0.0:
-            raise ValueError(f"action_noise_std must be >= 0, got {self.action_noise_std}")
+        if not (math.isfinite(self.action_noise_std) and self.action_noise_std >= 0.0):
+            raise ValueError(f"action_noise_std must be finite and >= 0, got {self.action_noise_std}")
 
 
 @dataclasses.dataclass
