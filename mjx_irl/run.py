@@ -499,16 +499,17 @@ def train_config_of(options: RunOptions) -> train.TrainConfig:
     )
     if options.method in IRL_METHODS:
         fields["irl"] = irl_config_of(options)
-    dapg = {"lambda0": options.demo_weight, "lambda1": options.demo_weight_decay}
-    fields["dapg"] = DAPGConfig(**{name: value for name, value in dapg.items() if value is not None})
-    bc = {"epochs": options.bc_epochs, "exploration_std": options.exploration_std}
-    fields["bc"] = BCConfig(**{name: value for name, value in bc.items() if value is not None})
-    if options.min_log_std is not None:
-        fields["policy"] = PolicyConfig(min_log_std=options.min_log_std)
-    npg = {"cg_initial_guess": options.cg_initial_guess, "cg_iterations": options.cg_iterations,
-           "normalized_step_size": options.npg_step_size}
-    fields["npg"] = NPGConfig(**{name: value for name, value in npg.items() if value is not None})
+    fields["dapg"] = DAPGConfig(**_given(lambda0=options.demo_weight, lambda1=options.demo_weight_decay))
+    fields["bc"] = BCConfig(**_given(epochs=options.bc_epochs, exploration_std=options.exploration_std))
+    fields["policy"] = PolicyConfig(**_given(min_log_std=options.min_log_std))
+    fields["npg"] = NPGConfig(**_given(cg_initial_guess=options.cg_initial_guess, cg_iterations=options.cg_iterations,
+                                       normalized_step_size=options.npg_step_size))
     return train.TrainConfig(**fields)
+
+
+def _given(**fields: Any) -> dict[str, Any]:
+    """The fields that are not None: a config's keyword arguments, the rest left at its defaults."""
+    return {name: value for name, value in fields.items() if value is not None}
 
 
 def task_sizes(task: str) -> tuple[int, int]:
