@@ -1,13 +1,20 @@
 """Evaluate a policy on a task, in our MJX env or in the reference Gymnasium-Robotics env (sim-to-sim check).
 
     python -m mjx_irl.evaluate POLICY --task hammer --episodes 100 [--backend mjx|mujoco] [--seed 0] [--json OUT]
-                               [--video OUT.mp4]
+                               [--video OUT.mp4] [--action-noise-std STD|policy]
 
 POLICY is a policy npz in the DAPG-expert layout (``mjx_irl.rl.policy.save_policy_npz``; the released DAPG experts
 load directly) or an export directory holding ``policy.npz`` (``python -m mjx_irl.export``), whose ``spec.json`` must
 name ``--task`` and its observation/action sizes (else exit status 2). Both backends act with the mean action, run
 the DAPG v0 horizon, and count an episode as a success when the goal holds on more than 25 steps (pen: 20), as
 mj_envs' ``evaluate_success``. Returns are sums of the DAPG v0 dense reward.
+
+``--action-noise-std STD`` adds independent N(0, STD^2) noise (normalised action units, the range [-1, 1]) to every
+action, before the env clips it; ``policy`` uses the policy's own per-dim std (``exp(log_std)``: its sampled
+actions, those a training iteration's ``success_rate`` counts). How much exploration noise a policy tolerates
+decides what DAPG can learn from its sampled episodes (RESULTS, relocate warm start). The noise comes from key
+``fold_in(PRNGKey(seed), 1)`` (mjx) or ``numpy.random.default_rng(seed)`` (mujoco), so both backends draw other
+noise: compare them on success rates over many episodes, not episode by episode.
 
 ``--video OUT`` also renders one MJX episode (reset key ``split(PRNGKey(seed), 1)[0]``, mean actions) with MuJoCo's
 offscreen renderer (``mujoco.Renderer``; headless it needs EGL or OSMesa: ``MUJOCO_GL=egl`` is set when neither
@@ -43,9 +50,52 @@ def _policy_path(path: str | Path) -> Path:
     return path
 
 
-def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None) -> dict:
-    """Success rate and v0 return of the mean-action policy over ``episodes`` MJX episodes (one batch);
-    ``sim``: the env's ``SimConfig`` (None: the default)."""
+POLICY_STD = "policy"  # --action-noise-std's word for the policy's own exp(log_std)
+
+
+def parse_action_noise_std(value: float | str) -> float | str:
+    """A number >= 0 (0: mean actions) or ``POLICY_STD``; ValueError (one line) for anything else."""
+    if value == POLICY_STD:
+        return POLICY_STD
+    try:
+        std = float(value)
+    except (TypeError, ValueError):
+        std = float("nan")
+    if not (np.isfinite(std) and std >= 0.0):
+        raise ValueError(f"the action noise std must be a finite number >= 0 or {POLICY_STD!r}, got {value!r}")
+    return std
+
+
+def action_noise_scale(policy, action_noise_std: float | str) -> np.ndarray | None:
+    """The per-dim std of the noise added to the mean action, shape (act_dim,) float32; None for mean actions.
+
+    ``action_noise_std``: as :func:`parse_action_noise_std`; ``POLICY_STD`` gives the policy's ``exp(log_std)``.
+    """
+    std = parse_action_noise_std(action_noise_std)
+    log_std = np.asarray(policy.trainable["log_std"], np.float32)
+    if std == POLICY_STD:
+        return np.exp(log_std)
+    return None if std == 0.0 else np.full(log_std.shape, std, np.float32)
+
+
+def noisy_policy(policy, action_noise_std: float | str):
+    """(policy whose sampled actions carry the requested noise, deterministic): the policy and the ``deterministic``
+    flag for ``rl.rollout.rollout`` (its sampled action is mean + exp(log_std) * eps)."""
+    import jax.numpy as jnp
+
+    scale = action_noise_scale(policy, action_noise_std)
+    if scale is None:
+        return policy, True
+    if parse_action_noise_std(action_noise_std) == POLICY_STD:
+        return policy, False  # its own log_std, bit for bit (not log(exp(log_std)))
+    return policy.replace(trainable={**policy.trainable, "log_std": jnp.log(jnp.asarray(scale))}), False
+
+
+def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
+                 action_noise_std: float | str = 0.0) -> dict:
+    """Success rate and v0 return of the policy over ``episodes`` MJX episodes (one batch), with the mean action
+    or with ``action_noise_std`` (see :func:`action_noise_scale`); ``sim``: the env's ``SimConfig`` (None: the
+    default)."""
     import jax
     import jax.numpy as jnp
 
@@ -55,23 +105,27 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None)
     from mjx_irl.rl.rollout import rollout
 
     env = make(task) if sim is None else make(task, sim)
-    policy = load_policy_npz(_policy_path(policy_path))
+    policy, deterministic = noisy_policy(load_policy_npz(_policy_path(policy_path)), action_noise_std)
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
-    run = jax.jit(lambda p, k: rollout(env, p, k, jax.random.PRNGKey(0), deterministic=True))
+    noise_key = jax.random.fold_in(jax.random.PRNGKey(seed), 1)
+    run = jax.jit(lambda p, k: rollout(env, p, k, noise_key, deterministic=deterministic))
     start = time.perf_counter()
     traj = jax.block_until_ready(run(policy, keys))
     seconds = time.perf_counter() - start
     success = np.asarray(episode_success(traj.goal_achieved, success_min_steps(task)))
     returns = np.asarray(jnp.sum(traj.rewards, axis=0))
-    result = _summary("mjx", task, success, returns, seconds, finite=bool(np.all(np.isfinite(np.asarray(traj.obs)))))
+    result = _summary("mjx", task, success, returns, seconds, finite=bool(np.all(np.isfinite(np.asarray(traj.obs)))),
+                      action_noise_std=action_noise_std)
     result["contact_cap_reached_fraction"] = float(np.mean(np.asarray(traj.contact_cap_reached)))
     return result
 
 
 def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
-                       model_options: Mapping[str, float] | None = None, make_env=None) -> dict:
+                       model_options: Mapping[str, float] | None = None, make_env=None,
+                       action_noise_std: float | str = 0.0) -> dict:
     """The same on the reference CPU env, ``env.reset(seed=seed + i)`` for episode i. ``policy_path`` may also be
-    the ``PolicyParams`` themselves (DAgger evaluates its rounds' policies so).
+    the ``PolicyParams`` themselves (DAgger evaluates its rounds' policies so). ``action_noise_std``: as
+    :func:`evaluate_mjx`, the noise drawn by ``numpy.random.default_rng(seed)``.
 
     ``model_options``: fields of the simulated model's ``opt`` to set first, for sim-to-sim probes (e.g.
     ``{"noslip_iterations": 0}``: the reference without the noslip solver, which MJX lacks). An unknown name
@@ -93,6 +147,8 @@ def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
             raise ValueError(f"the reference model has no scalar option {name!r} (see mujoco.MjOption)")
         setattr(ref.model.opt, name, int(value) if isinstance(current, int) else float(value))
     policy = policy_path if isinstance(policy_path, PolicyParams) else load_policy_npz(_policy_path(policy_path))
+    scale = action_noise_scale(policy, action_noise_std)
+    noise = np.random.default_rng(seed)
     act = jax.jit(lambda o: mean_action(policy, o))
     success, returns = [], []
     start = time.perf_counter()
@@ -100,19 +156,24 @@ def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
         obs, _ = ref.reset(seed=seed + episode)
         goal_steps, total = 0, 0.0
         for _ in range(horizon):
-            obs, reward, _, _, info = ref.step(np.asarray(act(obs.astype(np.float32)), np.float64))
+            action = np.asarray(act(obs.astype(np.float32)), np.float64)
+            if scale is not None:
+                action = action + scale * noise.standard_normal(action.shape)
+            obs, reward, _, _, info = ref.step(action)
             total += v0_reward(task, ref, reward)
             goal_steps += bool(info["success"])
         success.append(goal_steps > success_min_steps(task))
         returns.append(total)
     seconds = time.perf_counter() - start
-    return _summary("mujoco", task, np.array(success), np.array(returns), seconds, finite=True)
+    return _summary("mujoco", task, np.array(success), np.array(returns), seconds, finite=True,
+                    action_noise_std=action_noise_std)
 
 
-def _summary(backend, task, success, returns, seconds, finite) -> dict:
+def _summary(backend, task, success, returns, seconds, finite, action_noise_std: float | str = 0.0) -> dict:
     return {
         "backend": backend,
         "task": task,
+        "action_noise_std": parse_action_noise_std(action_noise_std),
         "episodes": int(success.size),
         "success_rate": float(success.mean()),
         "return_mean": float(returns.mean()),
@@ -267,6 +328,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the episode resets (default: 0)")
     parser.add_argument("--json", help="also write the result as JSON to this file")
     parser.add_argument("--video", help="also render one MJX episode to this file (.mp4, .gif; see above)")
+    parser.add_argument("--action-noise-std", default="0", metavar="STD|policy",
+                        help="Gaussian noise added to every action, normalised units (0: the mean action, the "
+                             "default, as mj_envs' evaluation); 'policy': the policy's own std (its sampled actions)")
     args = parser.parse_args(argv)
     from mjx_irl.cli import avoid_cpu_cholesky_deadlock, enable_compilation_cache
     from mjx_irl.export import ExportError
@@ -282,6 +346,10 @@ def main(argv: list[str] | None = None) -> int:
         return _error(e)
     if args.episodes < 1:
         return _error("--episodes must be at least 1")
+    try:
+        noise_std = parse_action_noise_std(args.action_noise_std)
+    except ValueError as e:
+        return _error(f"--action-noise-std: {e}")
     if args.video:
         try:
             written, note = render_video(args.task, args.policy, args.video, args.seed)
@@ -289,10 +357,12 @@ def main(argv: list[str] | None = None) -> int:
             return _error(e)
         print(f"video: {written}" + (f" (PNG frames: {note})" if note else ""))
     fn = evaluate_mjx if args.backend == "mjx" else evaluate_reference
-    result = fn(args.task, args.policy, args.episodes, args.seed)
+    result = fn(args.task, args.policy, args.episodes, args.seed, action_noise_std=noise_std)
+    actions = ("mean actions" if noise_std == 0.0 else "the policy's own action noise" if noise_std == POLICY_STD
+               else f"action noise std {noise_std:g}")
     print(
-        f"{result['task']} [{result['backend']}] {result['episodes']} episodes: success {result['success_rate']:.0%}, "
-        f"return {result['return_mean']:.1f} ± {result['return_std']:.1f}"
+        f"{result['task']} [{result['backend']}] {result['episodes']} episodes, {actions}: "
+        f"success {result['success_rate']:.0%}, return {result['return_mean']:.1f} ± {result['return_std']:.1f}"
     )
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))

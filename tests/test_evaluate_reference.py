@@ -1,15 +1,19 @@
 """The reference env's sim-to-sim probes: ``evaluate.evaluate_reference``'s model options
-(``experiments/transfer.py``) and ``reference.use_model`` (``experiments/planner_fidelity.py``)."""
+(``experiments/transfer.py``) and ``reference.use_model`` (``experiments/planner_fidelity.py``); evaluation under
+action noise (``--action-noise-std``) on both backends."""
 
 import sys
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from mjx_irl.envs import make
 from mjx_irl.envs.reference import make_reference, use_model
-from mjx_irl.evaluate import evaluate_reference
+from mjx_irl.evaluate import evaluate_reference, noisy_policy
+from mjx_irl.rl.policy import PolicyConfig, init_policy, mean_action, sample_action
 
 DOOR_EXPERT = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dapg_policies" / "door.npz"
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
@@ -63,3 +67,63 @@ def test_make_env_picks_the_simulated_model_and_the_options_act_on_it():
     ours_4 = evaluate_reference("door", DOOR_EXPERT, episodes=1, model_options={"iterations": 4},
                                 make_env=model_factory("ours", "door"))
     assert len({by_option["return_mean"], ours["return_mean"], ours_4["return_mean"]}) == 3
+
+
+class _Recorder:
+    """The reference env, recording each step's observation before the step and the action it was given."""
+
+    def __init__(self, env):
+        self.env, self.obs, self.actions = env, [], []
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._last = obs
+        return obs, info
+
+    def step(self, action):
+        self.obs.append(self._last.astype(np.float32))
+        self.actions.append(np.array(action))
+        result = self.env.step(action)
+        self._last = result[0]
+        return result
+
+
+def _deviations(policy, action_noise_std, episodes=2):
+    """Executed action minus the policy's mean action at each step of ``episodes`` pen reference episodes."""
+    recorder = _Recorder(make_reference("pen"))
+    evaluate_reference("pen", policy, episodes=episodes, make_env=lambda task: recorder,
+                       action_noise_std=action_noise_std)
+    means = np.asarray(mean_action(policy, np.stack(recorder.obs)))
+    return np.stack(recorder.actions) - means
+
+
+def test_the_reference_backend_adds_the_requested_action_noise():
+    policy = init_policy(PolicyConfig(), jax.random.PRNGKey(0), 45, 24)  # pen's sizes
+    scale = np.linspace(0.05, 0.3, 24).astype(np.float32)
+    policy = policy.replace(trainable={**policy.trainable, "log_std": jnp.log(scale)})
+    np.testing.assert_allclose(_deviations(policy, 0.0), 0.0, atol=1e-6)  # mean actions, as before
+    fixed = _deviations(policy, 0.1)  # 2 episodes x 100 steps x 24 dims
+    assert fixed.shape == (200, 24)
+    assert abs(fixed.mean()) < 0.005 and fixed.std() == pytest.approx(0.1, rel=0.05)
+    own = _deviations(policy, "policy")  # the policy's per-dim std: 0.05 ... 0.3
+    assert (own / scale).std() == pytest.approx(1.0, rel=0.05)
+    assert np.corrcoef(own.std(axis=0), scale)[0, 1] > 0.9
+    with pytest.raises(ValueError, match="finite number >= 0 or 'policy'"):
+        evaluate_reference("pen", policy, episodes=1, action_noise_std=-0.1)
+
+
+def test_the_mjx_backend_samples_with_the_requested_std():
+    policy = init_policy(PolicyConfig(), jax.random.PRNGKey(0), 45, 24)
+    policy = policy.replace(trainable={**policy.trainable, "log_std": jnp.full((24,), -1.0)})
+    obs = jax.random.normal(jax.random.PRNGKey(1), (500, 45))
+    same, deterministic = noisy_policy(policy, 0.0)
+    assert deterministic and same is policy
+    own, deterministic = noisy_policy(policy, "policy")
+    assert not deterministic and own is policy  # its own log_std, untouched
+    noisy, deterministic = noisy_policy(policy, 0.02)
+    assert not deterministic
+    deviation = sample_action(noisy, obs, jax.random.PRNGKey(2)) - mean_action(policy, obs)  # 500 x 24 draws
+    assert float(deviation.std()) == pytest.approx(0.02, rel=0.05)
+    for bad in (-1.0, float("inf"), float("nan"), "sampled"):
+        with pytest.raises(ValueError, match="finite number >= 0"):
+            noisy_policy(policy, bad)

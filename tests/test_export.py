@@ -1,6 +1,6 @@
 """Exports: files and spec of an exported IRL run, the reward against a numpy forward pass of the saved
-weights, refusal of malformed exports, training on a frozen exported reward, and evaluate's export checks
-and video pieces."""
+weights, refusal of malformed exports, training on a frozen exported reward, and evaluate's export checks,
+action-noise flag and video pieces."""
 
 from __future__ import annotations
 
@@ -200,6 +200,19 @@ def test_evaluate_checks_the_export_spec_against_the_task(trained, door_policy_e
     status, _, err = call([broken, "--task", "door"], capsys, module=evaluate)
     assert status == 2
     assert_one_error_line(err, "spec.json is unreadable")
+
+
+def test_evaluate_action_noise_flag(door_policy_export, tmp_path, capsys):
+    for bad in ("-0.1", "nan", "inf", "sampled"):
+        status, _, err = call([door_policy_export, "--task", "door", "--action-noise-std", bad], capsys,
+                              module=evaluate)
+        assert status == 2
+        assert_one_error_line(err, "--action-noise-std", "finite number >= 0 or 'policy'", repr(bad))
+    result = tmp_path / "result.json"
+    status, out, _ = call([door_policy_export, "--task", "door", "--backend", "mujoco", "--episodes", "1",
+                           "--action-noise-std", "policy", "--json", result], capsys, module=evaluate)
+    assert status == 0 and "1 episodes, the policy's own action noise: success" in out
+    assert json.loads(result.read_text())["action_noise_std"] == "policy"
 
 
 def test_evaluate_video_without_offscreen_rendering_exits_2(door_policy_export, tmp_path, monkeypatch, capsys):
