@@ -589,28 +589,38 @@ class Rollout:
 
 
 def rollout_episodes(env, policy_fn: Callable[[jax.Array], jax.Array], keys: jax.Array,
-                     horizon: int) -> Rollout:
+                     horizon: int, action_noise_std: float = 0.0) -> Rollout:
     """Rolls out one episode per key with ``action_t = policy_fn(obs_t)`` (pure; jit with a partial).
+
+    With ``action_noise_std`` > 0 each step executes ``action_t + action_noise_std * eps_t`` (eps_t ~ N(0, I), from
+    ``fold_in(key, 1)`` of the episode's reset key; the env clips it) and records the noise-free ``action_t``:
+    DART's data (Laskey et al. 2017, ``mjx_irl.rl.dagger``), the states a noisy policy visits labelled with what
+    the policy means to do there.
 
     Args:
       env: an env following ``mjx_irl.envs.types.Env``.
       policy_fn: (obs_dim,) -> (act_dim,) deterministic policy.
       keys: (B, 2) or (B,) typed PRNG keys, one per episode's reset.
       horizon: number of steps (static).
+      action_noise_std: std of the executed actions' noise, normalised action units (static).
     """
 
     def episode(key):
         first = env.reset(key)
 
-        def step(state, _):
+        def step(state, noise_key):
             # Full float32 matmuls (not TF32 on GPU), so actions match the float32 forward pass of
             # the released experts (../shared/reference/dapg_policies/README.md).
             with jax.default_matmul_precision("highest"):
                 action = policy_fn(state.obs)
-            next_state = env.step(state, action)
+            executed = action
+            if action_noise_std > 0.0:
+                executed = action + action_noise_std * jax.random.normal(noise_key, action.shape, action.dtype)
+            next_state = env.step(state, executed)
             return next_state, (state.obs, action, next_state.reward, next_state.metrics["goal_achieved"])
 
-        _, (obs, actions, rewards, goals) = jax.lax.scan(step, first, None, length=horizon)
+        noise_keys = jax.random.split(jax.random.fold_in(key, 1), horizon)
+        _, (obs, actions, rewards, goals) = jax.lax.scan(step, first, noise_keys)
         reset_params = {name: value for name, value in first.info.items()
                         if jnp.issubdtype(jnp.asarray(value).dtype, jnp.floating)}
         return Rollout(obs, actions, rewards, goals.astype(jnp.bool_), reset_params)
@@ -622,7 +632,7 @@ def generate_demos(env, policy_fn: Callable[[jax.Array], jax.Array], key: jax.Ar
                    num: int, max_episodes: int, batch_size: int, horizon: int | None = None,
                    min_goal_steps: int | None = None,
                    metadata: Mapping[str, Any] | None = None,
-                   log: Callable[[str], None] | None = None) -> DemoSet:
+                   log: Callable[[str], None] | None = None, action_noise_std: float = 0.0) -> DemoSet:
     """Rolls out batches of episodes and keeps the first ``num`` successful ones (in rollout order).
 
     Batch ``c`` resets from ``jax.random.split(jax.random.fold_in(key, c), batch_size)``; at most
@@ -630,13 +640,16 @@ def generate_demos(env, policy_fn: Callable[[jax.Array], jax.Array], key: jax.Ar
     ``sum_t goal_achieved > min_goal_steps`` (default: the task's, see :func:`success_min_goal_steps`).
     Metadata gets ``success_rate`` (successes / episodes considered) and ``episodes_rolled_out``.
     ``log``, if given, gets one line per batch (progress: the first batch includes compilation).
+    ``action_noise_std`` > 0: the episodes execute noisy actions and store the noise-free ones
+    (:func:`rollout_episodes`); metadata ``execution_noise_std``.
 
     Raises:
       DemoError: fewer than ``num`` successes within ``max_episodes``.
     """
     horizon = env.episode_length if horizon is None else horizon
     min_goal_steps = success_min_goal_steps(task) if min_goal_steps is None else min_goal_steps
-    rollout = jax.jit(functools.partial(rollout_episodes, env, policy_fn, horizon=horizon))
+    rollout = jax.jit(functools.partial(rollout_episodes, env, policy_fn, horizon=horizon,
+                                        action_noise_std=action_noise_std))
     kept: list[tuple[np.ndarray, ...]] = []
     rolled = successes = batch_index = 0
     start = time.perf_counter()
@@ -664,7 +677,8 @@ def generate_demos(env, policy_fn: Callable[[jax.Array], jax.Array], key: jax.Ar
         goal_achieved=[np.asarray(g, np.bool_) for g in goals],
         reset_params=list(reset_params),
         metadata={**(metadata or {}), "task": task, "success_rate": successes / rolled,
-                  "episodes_rolled_out": rolled, "horizon": horizon, "min_goal_steps": min_goal_steps},
+                  "episodes_rolled_out": rolled, "horizon": horizon, "min_goal_steps": min_goal_steps,
+                  "execution_noise_std": float(action_noise_std)},
     )
 
 
@@ -726,6 +740,11 @@ def _build_parser() -> argparse.ArgumentParser:
                           help="give up after this many episodes (default 4 * NUM)")
     generate.add_argument("--batch-size", type=int, default=None,
                           help="episodes rolled out in parallel (default min(NUM, 64))")
+    generate.add_argument("--action-noise-std", type=float, default=0.0, metavar="STD",
+                          help="execute the mean action plus N(0, STD^2) noise per dim and store the mean action "
+                               "(DART's data, Laskey et al. 2017): a behaviour-cloning warm start from such "
+                               "demonstrations tolerates exploration noise (RESULTS.md, relocate). The stored "
+                               "action is then not the one that led to the next state. Default 0")
     generate.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     plan = commands.add_parser(
         "plan", help="plan episodes with MPPI or a scripted controller in the reference env and save the "
@@ -790,6 +809,8 @@ def _generate_command(args: argparse.Namespace) -> DemoSet:
     batch_size = min(args.num, 64) if args.batch_size is None else args.batch_size
     if max_episodes < args.num or batch_size < 1:
         raise DemoError("--max-episodes must be >= --num and --batch-size >= 1")
+    if not (math.isfinite(args.action_noise_std) and args.action_noise_std >= 0.0):
+        raise DemoError(f"--action-noise-std must be a finite number >= 0, got {args.action_noise_std}")
     _check_new_file(args.out, args.overwrite)
     from mjx_irl.cli import avoid_cpu_cholesky_deadlock  # before anything starts JAX's backend
 
@@ -812,7 +833,7 @@ def _generate_command(args: argparse.Namespace) -> DemoSet:
         num=args.num, max_episodes=max_episodes, batch_size=batch_size,
         metadata={"source": "policy_rollout", "policy_checkpoint": str(args.policy),
                   "policy_sha256": _sha256(args.policy), "seed": args.seed, "action": "mean"},
-        log=lambda line: print(line, flush=True))
+        log=lambda line: print(line, flush=True), action_noise_std=args.action_noise_std)
     save_demos(args.out, demos, overwrite=args.overwrite)
     return demos
 

@@ -450,13 +450,14 @@ def toy_policy(obs):
     return jnp.zeros(2, jnp.float32).at[0].set(2.0 * (obs[1] - obs[0]) + 0.5)
 
 
-def toy_reference_episode(target: float, horizon: int):
-    """Plain-numpy rollout of ToyEnv + toy_policy."""
+def toy_reference_episode(target: float, horizon: int, noise: np.ndarray | None = None):
+    """Plain-numpy rollout of ToyEnv + toy_policy; ``noise`` (horizon, 2) is added to the executed actions only."""
     position, rows = np.float32(0.0), []
     for t in range(horizon):
         obs = np.array([position, target, t], np.float32)
         action = np.array([2.0 * (target - position) + 0.5, 0.0], np.float32)
-        position = np.float32(position + 0.25 * np.clip(action[0], -1.0, 1.0))
+        executed = action if noise is None else action + noise[t]
+        position = np.float32(position + 0.25 * np.clip(executed[0], -1.0, 1.0))
         rows.append((obs, action, position - target, position >= target))
     obs, actions, rewards, goals = map(np.array, zip(*rows))
     return obs, actions, rewards.astype(np.float32), goals
@@ -497,6 +498,25 @@ def test_generate_keeps_the_first_successful_episodes():
     with pytest.raises(DemoError, match="only .* of 8 episodes succeeded"):
         demos.generate_demos(env, toy_policy, key, task="toy", num=50, max_episodes=8, batch_size=batch_size,
                              min_goal_steps=min_goal_steps)
+
+
+def test_generate_with_action_noise_executes_noisy_actions_and_stores_the_mean_ones():
+    env, key, std = ToyEnv(), jax.random.key(4), 0.3
+    generated = demos.generate_demos(env, toy_policy, key, task="toy", num=4, max_episodes=4, batch_size=4,
+                                     min_goal_steps=-1, action_noise_std=std)
+    assert generated.metadata["execution_noise_std"] == std
+    moved_otherwise = 0
+    for i, episode_key in enumerate(jax.random.split(jax.random.fold_in(key, 0), 4)):
+        target = float(env.reset(episode_key).info["target"])
+        # The documented noise: N(0, std^2) from split(fold_in(reset key, 1), horizon), one key per step.
+        noise = std * np.stack([np.asarray(jax.random.normal(k, (2,))) for k in
+                                jax.random.split(jax.random.fold_in(episode_key, 1), env.episode_length)])
+        obs, labels, rewards, goals = toy_reference_episode(target, env.episode_length, noise)
+        np.testing.assert_allclose(generated.observations[i], obs, atol=1e-6)  # states of the noisy actions
+        np.testing.assert_allclose(generated.actions[i], labels, atol=1e-6)  # the policy's noise-free actions
+        np.testing.assert_allclose(generated.rewards[i], rewards, atol=1e-6)
+        moved_otherwise += not np.allclose(obs, toy_reference_episode(target, env.episode_length)[0])
+    assert moved_otherwise > 0  # the noise changed the visited states (not only the clipped-away part)
 
 
 def numpy_dapg_mean_action(policy_npz: Path, obs: np.ndarray) -> np.ndarray:
@@ -541,6 +561,8 @@ def test_generate_cli_with_a_toy_env(tmp_path, monkeypatch, capsys):
           str(tmp_path / "none.npz")], ("does not exist",)),
         (["generate", "--task", "hammer", "--num", "3", "--out", str(tmp_path / "b.npz"), "--policy",
           str(door_policy)], ("(39, 28)", "hammer")),
+        (["generate", "--task", "hammer", "--num", "3", "--out", str(tmp_path / "b.npz"), "--policy",
+          str(HAMMER_POLICY), "--action-noise-std", "nan"], ("--action-noise-std", "finite number >= 0")),
         # A missing output folder is refused first (here before the missing policy), not after the rollouts.
         (["generate", "--task", "hammer", "--num", "3", "--out", str(tmp_path / "no" / "b.npz"), "--policy",
           str(tmp_path / "none.npz")], ("folder", "does not exist")),
@@ -578,6 +600,7 @@ SHIPPED_ROLLOUTS = [  # file, task, trajectories, horizon, reset seed of the gen
     ("pen.npz", "pen", 25, 100, 0),
     ("relocate.npz", "relocate", 25, 200, 0),
     ("relocate_100.npz", "relocate", 100, 200, 1),
+    ("relocate_dart_100.npz", "relocate", 100, 200, 1),
 ]
 
 
@@ -588,6 +611,17 @@ def test_shipped_rollout_demos_are_successful_full_length_episodes_of_their_task
     assert shipped.num_trajectories == count and set(shipped.lengths) == {horizon}
     assert shipped.success(task).all()  # recomputed from the goal flags, not read from the metadata
     assert all(np.isfinite(r).all() for r in shipped.rewards)
+
+
+def test_the_dart_relocate_demos_store_the_policys_noise_free_actions():
+    shipped = demos.load_demos(REPO / "assets" / "demos" / "relocate_dart_100.npz", task="relocate")
+    policy_npz = REPO / "assets" / "policies" / "relocate_dart.npz"
+    meta = shipped.metadata
+    assert meta["execution_noise_std"] == 0.05 and meta["policy_checkpoint"] == "assets/policies/relocate_dart.npz"
+    assert meta["policy_sha256"] == hashlib.sha256(policy_npz.read_bytes()).hexdigest()
+    for obs, actions in list(zip(shipped.observations, shipped.actions))[:10]:
+        # 1e-5: float32 matmuls summed in a different order (XLA vs numpy), as for generate's own test.
+        np.testing.assert_allclose(actions, numpy_dapg_mean_action(policy_npz, obs), rtol=1e-5, atol=1e-5)
 
 
 def test_the_100_relocate_demos_come_from_other_resets_than_the_25():
