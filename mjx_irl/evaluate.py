@@ -16,6 +16,9 @@ decides what DAPG can learn from its sampled episodes (RESULTS, relocate warm st
 ``fold_in(PRNGKey(seed), 1)`` (mjx) or ``numpy.random.default_rng(seed)`` (mujoco), so both backends draw other
 noise: compare them on success rates over many episodes, not episode by episode.
 
+An MJX episode whose simulation diverges (a NaN or Inf observation or reward) counts as a failure and makes the
+mean return NaN; the program then prints a warning, and the JSON's ``nonfinite_episodes`` counts such episodes.
+
 ``--video OUT`` also renders one MJX episode (reset key ``split(PRNGKey(seed), 1)[0]``, mean actions) with MuJoCo's
 offscreen renderer (``mujoco.Renderer``; headless it needs EGL or OSMesa: ``MUJOCO_GL=egl`` is set when neither
 ``MUJOCO_GL`` nor ``DISPLAY`` is), one frame per env step at real time. The frames go to OUT through imageio
@@ -91,6 +94,12 @@ def noisy_policy(policy, action_noise_std: float | str):
     return policy.replace(trainable={**policy.trainable, "log_std": jnp.log(jnp.asarray(scale))}), False
 
 
+def nonfinite_episodes(observations: np.ndarray, rewards: np.ndarray) -> int:
+    """How many episodes hold a NaN or Inf observation or reward; observations (T, N, obs_dim), rewards (T, N)."""
+    bad = ~np.isfinite(observations).all(axis=(0, 2)) | ~np.isfinite(rewards).all(axis=0)
+    return int(bad.sum())
+
+
 def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
                  action_noise_std: float | str = 0.0) -> dict:
     """Success rate and v0 return of the policy over ``episodes`` MJX episodes (one batch), with the mean action
@@ -114,8 +123,9 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
     seconds = time.perf_counter() - start
     success = np.asarray(episode_success(traj.goal_achieved, success_min_steps(task)))
     returns = np.asarray(jnp.sum(traj.rewards, axis=0))
-    result = _summary("mjx", task, success, returns, seconds, finite=bool(np.all(np.isfinite(np.asarray(traj.obs)))),
-                      action_noise_std=action_noise_std)
+    nonfinite = nonfinite_episodes(np.asarray(traj.obs), np.asarray(traj.rewards))
+    result = _summary("mjx", task, success, returns, seconds, finite=nonfinite == 0, action_noise_std=action_noise_std)
+    result["nonfinite_episodes"] = nonfinite
     result["contact_cap_reached_fraction"] = float(np.mean(np.asarray(traj.contact_cap_reached)))
     return result
 
@@ -364,6 +374,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{result['task']} [{result['backend']}] {result['episodes']} episodes, {actions}: "
         f"success {result['success_rate']:.0%}, return {result['return_mean']:.1f} ± {result['return_std']:.1f}"
     )
+    if result.get("nonfinite_episodes"):
+        print(f"warning: {result['nonfinite_episodes']} of {result['episodes']} episodes had a non-finite observation "
+              "or reward (the simulation diverged): the return is NaN and those episodes count as failures")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
     return 0

@@ -12,7 +12,7 @@ import pytest
 
 from mjx_irl.envs import make
 from mjx_irl.envs.reference import make_reference, use_model
-from mjx_irl.evaluate import evaluate_reference, noisy_policy
+from mjx_irl.evaluate import evaluate_reference, noisy_policy, nonfinite_episodes
 from mjx_irl.rl.policy import PolicyConfig, init_policy, mean_action, sample_action
 
 DOOR_EXPERT = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dapg_policies" / "door.npz"
@@ -127,3 +127,12 @@ def test_the_mjx_backend_samples_with_the_requested_std():
     for bad in (-1.0, float("inf"), float("nan"), "sampled"):
         with pytest.raises(ValueError, match="finite number >= 0"):
             noisy_policy(policy, bad)
+
+
+def test_nonfinite_episodes_counts_episodes_with_a_nan_or_inf_observation_or_reward():
+    observations, rewards = np.zeros((5, 4, 3)), np.zeros((5, 4))
+    assert nonfinite_episodes(observations, rewards) == 0
+    observations[2, 1, 0] = np.nan  # episode 1: an observation
+    rewards[4, 3] = np.inf  # episode 3: a reward
+    rewards[0, 1] = np.nan  # episode 1 again: counted once
+    assert nonfinite_episodes(observations, rewards) == 2
