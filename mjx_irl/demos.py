@@ -646,6 +646,7 @@ def generate_demos(env, policy_fn: Callable[[jax.Array], jax.Array], key: jax.Ar
     Raises:
       DemoError: fewer than ``num`` successes within ``max_episodes``.
     """
+    _check_action_noise_std(action_noise_std, "action_noise_std")
     horizon = env.episode_length if horizon is None else horizon
     min_goal_steps = success_min_goal_steps(task) if min_goal_steps is None else min_goal_steps
     rollout = jax.jit(functools.partial(rollout_episodes, env, policy_fn, horizon=horizon,
@@ -802,6 +803,12 @@ def _make_env(task: str):
     return make(task)
 
 
+def _check_action_noise_std(std: float, name: str, error: type[Exception] = ValueError) -> None:
+    """Raises ``error`` unless ``std`` is a finite number >= 0 (generate's and distill's execution noise)."""
+    if not (math.isfinite(std) and std >= 0.0):
+        raise error(f"{name} must be a finite number >= 0, got {std}")
+
+
 def _generate_command(args: argparse.Namespace) -> DemoSet:
     if args.num < 1:
         raise DemoError(f"--num must be >= 1, got {args.num}")
@@ -809,8 +816,7 @@ def _generate_command(args: argparse.Namespace) -> DemoSet:
     batch_size = min(args.num, 64) if args.batch_size is None else args.batch_size
     if max_episodes < args.num or batch_size < 1:
         raise DemoError("--max-episodes must be >= --num and --batch-size >= 1")
-    if not (math.isfinite(args.action_noise_std) and args.action_noise_std >= 0.0):
-        raise DemoError(f"--action-noise-std must be a finite number >= 0, got {args.action_noise_std}")
+    _check_action_noise_std(args.action_noise_std, "--action-noise-std", DemoError)
     _check_new_file(args.out, args.overwrite)
     from mjx_irl.cli import avoid_cpu_cholesky_deadlock  # before anything starts JAX's backend
 
@@ -909,8 +915,7 @@ def _distill_command(args: argparse.Namespace) -> tuple[Path, dict]:
 
     if min(args.rounds, args.episodes_per_round, args.seed) < 0 or args.epochs < 1:
         raise DemoError("need --rounds, --episodes-per-round and --seed >= 0 and --epochs >= 1")
-    if not (math.isfinite(args.action_noise_std) and args.action_noise_std >= 0.0):
-        raise DemoError(f"--action-noise-std must be a finite number >= 0, got {args.action_noise_std}")
+    _check_action_noise_std(args.action_noise_std, "--action-noise-std", DemoError)
     if args.out.suffix != ".npz":
         raise DemoError(f"{args.out}: the policy path must end in .npz (the history goes beside it as .json)")
     history_path = args.out.with_suffix(".json")

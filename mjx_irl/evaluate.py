@@ -57,11 +57,11 @@ POLICY_STD = "policy"  # --action-noise-std's word for the policy's own exp(log_
 
 
 def parse_action_noise_std(value: float | str) -> float | str:
-    """A number >= 0 (0: mean actions) or ``POLICY_STD``; ValueError (one line) for anything else."""
-    if value == POLICY_STD:
+    """A number >= 0 (0: mean actions) or ``POLICY_STD``; ValueError (one line) for anything else (bool too)."""
+    if isinstance(value, str) and value == POLICY_STD:
         return POLICY_STD
     try:
-        std = float(value)
+        std = float("nan") if isinstance(value, bool) else float(value)
     except (TypeError, ValueError):
         std = float("nan")
     if not (np.isfinite(std) and std >= 0.0):
@@ -84,20 +84,20 @@ def action_noise_scale(policy, action_noise_std: float | str) -> np.ndarray | No
 def noisy_policy(policy, action_noise_std: float | str):
     """(policy whose sampled actions carry the requested noise, deterministic): the policy and the ``deterministic``
     flag for ``rl.rollout.rollout`` (its sampled action is mean + exp(log_std) * eps)."""
-    import jax.numpy as jnp
+    from mjx_irl.rl.policy import with_log_std
 
     scale = action_noise_scale(policy, action_noise_std)
     if scale is None:
         return policy, True
     if parse_action_noise_std(action_noise_std) == POLICY_STD:
         return policy, False  # its own log_std, bit for bit (not log(exp(log_std)))
-    return policy.replace(trainable={**policy.trainable, "log_std": jnp.log(jnp.asarray(scale))}), False
+    return with_log_std(policy, scale), False
 
 
-def nonfinite_episodes(observations: np.ndarray, rewards: np.ndarray) -> int:
-    """How many episodes hold a NaN or Inf observation or reward; observations (T, N, obs_dim), rewards (T, N)."""
-    bad = ~np.isfinite(observations).all(axis=(0, 2)) | ~np.isfinite(rewards).all(axis=0)
-    return int(bad.sum())
+def nonfinite_episodes(observations: np.ndarray, rewards: np.ndarray) -> np.ndarray:
+    """(N,) bool: the episodes holding a NaN or Inf observation or reward; observations (T, N, obs_dim), rewards
+    (T, N)."""
+    return ~np.isfinite(observations).all(axis=(0, 2)) | ~np.isfinite(rewards).all(axis=0)
 
 
 def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
@@ -121,11 +121,13 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
     start = time.perf_counter()
     traj = jax.block_until_ready(run(policy, keys))
     seconds = time.perf_counter() - start
-    success = np.asarray(episode_success(traj.goal_achieved, success_min_steps(task)))
-    returns = np.asarray(jnp.sum(traj.rewards, axis=0))
     nonfinite = nonfinite_episodes(np.asarray(traj.obs), np.asarray(traj.rewards))
-    result = _summary("mjx", task, success, returns, seconds, finite=nonfinite == 0, action_noise_std=action_noise_std)
-    result["nonfinite_episodes"] = nonfinite
+    # A diverged episode fails even if its goal held long enough before it diverged.
+    success = np.asarray(episode_success(traj.goal_achieved, success_min_steps(task))) & ~nonfinite
+    returns = np.asarray(jnp.sum(traj.rewards, axis=0))
+    result = _summary("mjx", task, success, returns, seconds, finite=not nonfinite.any(),
+                      action_noise_std=action_noise_std)
+    result["nonfinite_episodes"] = int(nonfinite.sum())
     result["contact_cap_reached_fraction"] = float(np.mean(np.asarray(traj.contact_cap_reached)))
     return result
 
@@ -149,6 +151,7 @@ def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
     from mjx_irl.rl.policy import PolicyParams, load_policy_npz, mean_action
     from mjx_irl.rl.rollout import success_min_steps
 
+    parse_action_noise_std(action_noise_std)  # a bad value fails before the reference env is built
     horizon = env_class(task).episode_length  # no MJX model built: DAgger calls this every round
     ref = (make_env or make_reference)(task)
     for name, value in (model_options or {}).items():

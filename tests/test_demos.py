@@ -517,6 +517,10 @@ def test_generate_with_action_noise_executes_noisy_actions_and_stores_the_mean_o
         np.testing.assert_allclose(generated.rewards[i], rewards, atol=1e-6)
         moved_otherwise += not np.allclose(obs, toy_reference_episode(target, env.episode_length)[0])
     assert moved_otherwise > 0  # the noise changed the visited states (not only the clipped-away part)
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="action_noise_std must be a finite number >= 0"):
+            demos.generate_demos(env, toy_policy, key, task="toy", num=1, max_episodes=1, batch_size=1,
+                                 action_noise_std=bad)
 
 
 def numpy_dapg_mean_action(policy_npz: Path, obs: np.ndarray) -> np.ndarray:

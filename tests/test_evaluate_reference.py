@@ -4,6 +4,7 @@ action noise (``--action-noise-std``) on both backends."""
 
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -12,8 +13,8 @@ import pytest
 
 from mjx_irl.envs import make
 from mjx_irl.envs.reference import make_reference, use_model
-from mjx_irl.evaluate import evaluate_reference, noisy_policy, nonfinite_episodes
-from mjx_irl.rl.policy import PolicyConfig, init_policy, mean_action, sample_action
+from mjx_irl.evaluate import evaluate_mjx, evaluate_reference, noisy_policy, nonfinite_episodes
+from mjx_irl.rl.policy import PolicyConfig, init_policy, mean_action, sample_action, save_policy_npz
 
 DOOR_EXPERT = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dapg_policies" / "door.npz"
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
@@ -112,7 +113,7 @@ def test_the_reference_backend_adds_the_requested_action_noise():
         evaluate_reference("pen", policy, episodes=1, action_noise_std=-0.1)
 
 
-def test_the_mjx_backend_samples_with_the_requested_std():
+def test_noisy_policy_samples_with_the_requested_std():
     policy = init_policy(PolicyConfig(), jax.random.PRNGKey(0), 45, 24)
     policy = policy.replace(trainable={**policy.trainable, "log_std": jnp.full((24,), -1.0)})
     obs = jax.random.normal(jax.random.PRNGKey(1), (500, 45))
@@ -124,15 +125,53 @@ def test_the_mjx_backend_samples_with_the_requested_std():
     assert not deterministic
     deviation = sample_action(noisy, obs, jax.random.PRNGKey(2)) - mean_action(policy, obs)  # 500 x 24 draws
     assert float(deviation.std()) == pytest.approx(0.02, rel=0.05)
-    for bad in (-1.0, float("inf"), float("nan"), "sampled"):
+    for bad in (-1.0, float("inf"), float("nan"), "sampled", True):
         with pytest.raises(ValueError, match="finite number >= 0"):
             noisy_policy(policy, bad)
 
 
 def test_nonfinite_episodes_counts_episodes_with_a_nan_or_inf_observation_or_reward():
     observations, rewards = np.zeros((5, 4, 3)), np.zeros((5, 4))
-    assert nonfinite_episodes(observations, rewards) == 0
+    assert not nonfinite_episodes(observations, rewards).any()
     observations[2, 1, 0] = np.nan  # episode 1: an observation
     rewards[4, 3] = np.inf  # episode 3: a reward
-    rewards[0, 1] = np.nan  # episode 1 again: counted once
-    assert nonfinite_episodes(observations, rewards) == 2
+    rewards[0, 1] = np.nan  # episode 1 again
+    np.testing.assert_array_equal(nonfinite_episodes(observations, rewards), [False, True, False, True])
+
+
+class _FakeTrajectory(NamedTuple):
+    obs: jax.Array
+    rewards: jax.Array
+    goal_achieved: jax.Array
+    contact_cap_reached: jax.Array
+
+
+def test_evaluate_mjx_passes_the_noise_on_and_fails_diverged_episodes(tmp_path, monkeypatch):
+    import mjx_irl.envs
+    import mjx_irl.rl.rollout
+
+    policy_path = tmp_path / "pen_policy.npz"
+    save_policy_npz(init_policy(PolicyConfig(), jax.random.PRNGKey(0), 45, 24), policy_path)
+    calls, log_stds = [], []
+
+    def fake_rollout(env, params, keys, noise_key, deterministic=False):
+        calls.append((deterministic, np.asarray(noise_key)))  # static flag, concrete key (closed over)
+        jax.debug.callback(lambda log_std: log_stds.append(np.asarray(log_std)), params.trainable["log_std"])
+        horizon, episodes = 100, keys.shape[0]
+        rewards = jnp.ones((horizon, episodes)).at[50, 1].set(jnp.nan)  # episode 1 diverges after its goal held
+        return _FakeTrajectory(jnp.zeros((horizon, episodes, 45)), rewards, jnp.ones((horizon, episodes), bool),
+                               jnp.zeros((horizon, episodes), bool))
+
+    monkeypatch.setattr(mjx_irl.envs, "make", lambda task: object())  # no MJX model: the rollout is faked
+    monkeypatch.setattr(mjx_irl.rl.rollout, "rollout", fake_rollout)
+    mean = evaluate_mjx("pen", policy_path, episodes=4, seed=3)
+    noisy = evaluate_mjx("pen", policy_path, episodes=4, seed=3, action_noise_std=0.02)
+    (mean_deterministic, noise_key), (noisy_deterministic, noisy_key) = calls
+    assert mean_deterministic and not noisy_deterministic
+    for key in (noise_key, noisy_key):
+        np.testing.assert_array_equal(key, np.asarray(jax.random.fold_in(jax.random.PRNGKey(3), 1)))
+    np.testing.assert_array_equal(log_stds[0], 0.0)  # the mean-action run: the policy's own (init) log_std
+    np.testing.assert_allclose(np.exp(log_stds[1]), 0.02, rtol=1e-6)
+    for result in (mean, noisy):  # every goal held, but episode 1 diverged: a failure, counted and flagged
+        assert result["success_rate"] == 0.75 and result["nonfinite_episodes"] == 1 and not result["finite"]
+    assert noisy["action_noise_std"] == 0.02 and mean["action_noise_std"] == 0.0

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mjx_irl.rl.policy import PolicyParams, PolicyTransform, mean_action
+from mjx_irl.rl.policy import PolicyParams, PolicyTransform, mean_action, with_log_std
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,9 +87,9 @@ def behavior_cloning(
     trainable = dict(params.trainable)
     if config.set_action_transform:
         trainable["log_std"] = jnp.log(transform.out_scale + 1e-12)
-    if config.exploration_std is not None:
-        trainable["log_std"] = jnp.full_like(trainable["log_std"], jnp.log(config.exploration_std))
     params = params.replace(trainable=trainable, transform=transform)
+    if config.exploration_std is not None:
+        params = with_log_std(params, config.exploration_std)
 
     optimizer = optax.adam(config.learning_rate)
 

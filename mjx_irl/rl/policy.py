@@ -136,6 +136,13 @@ def mean_kl(params_old: PolicyParams, params_new: PolicyParams, obs: jax.Array) 
     return jnp.mean(jnp.sum(per_dim, axis=-1))
 
 
+def with_log_std(params: PolicyParams, std: float | jax.Array) -> PolicyParams:
+    """The same policy with log_std = log(std) in every dim (``std``: a scalar or (act_dim,))."""
+    log_std = params.trainable["log_std"]
+    new = jnp.broadcast_to(jnp.log(jnp.asarray(std, log_std.dtype)), log_std.shape)
+    return params.replace(trainable={**params.trainable, "log_std": new})
+
+
 def clip_log_std(params: PolicyParams, min_log_std: float | jax.Array) -> PolicyParams:
     """Floor log_std at ``min_log_std`` (mjrl clamps it whenever parameters are set)."""
     log_std = jnp.maximum(params.trainable["log_std"], min_log_std)
