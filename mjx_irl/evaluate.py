@@ -86,12 +86,11 @@ def noisy_policy(policy, action_noise_std: float | str):
     flag for ``rl.rollout.rollout`` (its sampled action is mean + exp(log_std) * eps)."""
     from mjx_irl.rl.policy import with_log_std
 
-    scale = action_noise_scale(policy, action_noise_std)
-    if scale is None:
-        return policy, True
-    if parse_action_noise_std(action_noise_std) == POLICY_STD:
+    std = parse_action_noise_std(action_noise_std)
+    if std == POLICY_STD:
         return policy, False  # its own log_std, bit for bit (not log(exp(log_std)))
-    return with_log_std(policy, scale), False
+    scale = action_noise_scale(policy, std)
+    return (policy, True) if scale is None else (with_log_std(policy, scale), False)
 
 
 def nonfinite_episodes(observations: np.ndarray, rewards: np.ndarray) -> np.ndarray:
@@ -113,8 +112,9 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
     from mjx_irl.rl.rollout import episode_success, success_min_steps
     from mjx_irl.rl.rollout import rollout
 
+    std = parse_action_noise_std(action_noise_std)
     env = make(task) if sim is None else make(task, sim)
-    policy, deterministic = noisy_policy(load_policy_npz(_policy_path(policy_path)), action_noise_std)
+    policy, deterministic = noisy_policy(load_policy_npz(_policy_path(policy_path)), std)
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     noise_key = jax.random.fold_in(jax.random.PRNGKey(seed), 1)
     run = jax.jit(lambda p, k: rollout(env, p, k, noise_key, deterministic=deterministic))
@@ -125,8 +125,7 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
     # A diverged episode fails even if its goal held long enough before it diverged.
     success = np.asarray(episode_success(traj.goal_achieved, success_min_steps(task))) & ~nonfinite
     returns = np.asarray(jnp.sum(traj.rewards, axis=0))
-    result = _summary("mjx", task, success, returns, seconds, finite=not nonfinite.any(),
-                      action_noise_std=action_noise_std)
+    result = _summary("mjx", task, success, returns, seconds, finite=not nonfinite.any(), action_noise_std=std)
     result["nonfinite_episodes"] = int(nonfinite.sum())
     result["contact_cap_reached_fraction"] = float(np.mean(np.asarray(traj.contact_cap_reached)))
     return result
@@ -151,7 +150,7 @@ def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
     from mjx_irl.rl.policy import PolicyParams, load_policy_npz, mean_action
     from mjx_irl.rl.rollout import success_min_steps
 
-    parse_action_noise_std(action_noise_std)  # a bad value fails before the reference env is built
+    std = parse_action_noise_std(action_noise_std)  # a bad value fails before the reference env is built
     horizon = env_class(task).episode_length  # no MJX model built: DAgger calls this every round
     ref = (make_env or make_reference)(task)
     for name, value in (model_options or {}).items():
@@ -160,7 +159,7 @@ def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
             raise ValueError(f"the reference model has no scalar option {name!r} (see mujoco.MjOption)")
         setattr(ref.model.opt, name, int(value) if isinstance(current, int) else float(value))
     policy = policy_path if isinstance(policy_path, PolicyParams) else load_policy_npz(_policy_path(policy_path))
-    scale = action_noise_scale(policy, action_noise_std)
+    scale = action_noise_scale(policy, std)
     noise = np.random.default_rng(seed)
     act = jax.jit(lambda o: mean_action(policy, o))
     success, returns = [], []
@@ -179,14 +178,15 @@ def evaluate_reference(task: str, policy_path, episodes: int, seed: int = 0,
         returns.append(total)
     seconds = time.perf_counter() - start
     return _summary("mujoco", task, np.array(success), np.array(returns), seconds, finite=True,
-                    action_noise_std=action_noise_std)
+                    action_noise_std=std)
 
 
-def _summary(backend, task, success, returns, seconds, finite, action_noise_std: float | str = 0.0) -> dict:
+def _summary(backend, task, success, returns, seconds, finite, action_noise_std: float | str) -> dict:
+    """``action_noise_std``: already parsed by :func:`parse_action_noise_std`."""
     return {
         "backend": backend,
         "task": task,
-        "action_noise_std": parse_action_noise_std(action_noise_std),
+        "action_noise_std": action_noise_std,
         "episodes": int(success.size),
         "success_rate": float(success.mean()),
         "return_mean": float(returns.mean()),
