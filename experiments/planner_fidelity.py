@@ -21,6 +21,7 @@ success needs 20 of 100 on pen) and the mean. Episodes take 20-100 s each on thi
 from __future__ import annotations
 
 import argparse
+import copy
 import datetime
 import statistics
 
@@ -32,8 +33,9 @@ from report import finish_report, git_commit  # experiments/report.py
 
 
 def model_factory(name: str, task: str):
-    """``make_env`` for ``plan_episode``: the reference env of ``task`` simulating model ``name``. Our models are
-    built once and shared by the episodes (each reset writes the task's model fields anew)."""
+    """``make_env`` for ``plan_episode``: the reference env of ``task`` simulating model ``name``. Our model is
+    built once; each env gets its own copy, since the reference's resets write task parameters (pen's target,
+    relocate's target, door's frame, hammer's board) into the model: envs alive at once must not share one."""
     model = None
     if name.startswith("ours"):
         sim = {"ours": SimConfig(), "ours-elliptic": SimConfig(cone="elliptic")}[name]
@@ -44,8 +46,9 @@ def model_factory(name: str, task: str):
         if name == "reference-no-noslip":
             env.model.opt.noslip_iterations = 0
         elif model is not None:
-            model.opt.iterations, model.opt.ls_iterations = env.model.opt.iterations, env.model.opt.ls_iterations
-            use_model(env, model)
+            own = copy.deepcopy(model)
+            own.opt.iterations, own.opt.ls_iterations = env.model.opt.iterations, env.model.opt.ls_iterations
+            use_model(env, own)
         return env
 
     return make_env

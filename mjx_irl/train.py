@@ -1,6 +1,7 @@
 """One jittable training iteration for every method, built from pure stages.
 
-``train_step`` = collect_stage -> reward stage -> advantage_stage -> value_stage -> policy_stage, with
+``train_step`` = collect_stage -> reward stage -> advantage_stage -> value_stage -> policy_stage (all after the
+collect is ``learn_stage``), with
 metrics from rollout_metrics (and, with ``evaluation_episodes``, evaluation_metrics of mean-action episodes
 collected in the same batch and used by no stage, as hand_dapg's per-iteration evaluation). As in mjrl
 (``batch_reinforce``), advantages use the value function of before this iteration's fit. The reward stage
@@ -510,7 +511,9 @@ def nonfinite_indicator(*trees: Any) -> jax.Array:
     return 1.0 - finite.astype(jnp.float32)
 
 
-def _check_demos(config: TrainConfig, env: Env, demos: Mapping[str, Any] | None) -> dict[str, jax.Array] | None:
+def check_demos(config: TrainConfig, env: Env, demos: Mapping[str, Any] | None) -> dict[str, jax.Array] | None:
+    """``make_train``'s ``demos`` as float32 / bool arrays, checked against the env's sizes and the method's needs
+    (ValueError otherwise)."""
     if demos is None:
         if config.method == "dapg" or config.is_irl:
             raise ValueError(f"method {config.method!r} needs demos")
@@ -581,7 +584,7 @@ def make_train(
 
     ``init_fn``'s ``hyperparams`` None means ``IRLHyperparams.from_config(config.irl)``.
     """
-    demos = _check_demos(config, env, demos)
+    demos = check_demos(config, env, demos)
     if config.is_irl and (fixed_reward is not None or reward_stage is not engineered_reward_stage):
         raise ValueError(f"method {config.method!r} learns its reward: fixed_reward / reward_stage are for npg/dapg")
     if fixed_reward is not None:
@@ -625,30 +628,55 @@ def make_train(
         next_key, collect_key, reward_key, value_key = jax.random.split(state.key, 4)
         trajectory, evaluation = split_evaluation(config, collect_stage(config, env, state.policy, collect_key,
                                                                         env_sharding))
-        member_kwargs = {"member_axis": member_axis} if config.is_irl else {}  # the learned reward's fit schedule
-        state, rewards, reward_metrics = reward_stage(state, trajectory, reward_key, **member_kwargs)
-        advantages, targets = advantage_stage(config, state.value, trajectory, rewards)
-        value, value_metrics = value_stage(config, state.value, trajectory, targets, value_key)
-        policy, policy_metrics = policy_stage(config, state.policy, trajectory, advantages, demos, state.iteration,
-                                              member_axis)
-        new_state = state.replace(policy=policy, value=value, iteration=state.iteration + 1, key=next_key)
-        metrics = {
-            **rollout_metrics(config, trajectory, rewards),
-            **evaluation_metrics(config, evaluation),
-            **default_reward_metrics(),
-            **reward_metrics,
-            **value_metrics,
-            **policy_metrics,
-            "policy_kl": policy_metrics["mean_kl"],
-            "value_loss": value_metrics["value_mse_after"],
-        }
-        metrics["nonfinite"] = nonfinite_indicator(
-            trajectory, evaluation, rewards, new_state.policy, new_state.value, new_state.irl, metrics
-        )
-        metrics["iteration"] = state.iteration
-        return new_state, metrics
+        return learn_stage(config, reward_stage, demos, state, trajectory, evaluation,
+                           (reward_key, value_key, next_key), member_axis)
 
     return init_fn, train_step
+
+
+def learn_stage(
+    config: TrainConfig,
+    reward_stage: RewardStage,
+    demos: Mapping[str, jax.Array] | None,
+    state: TrainState,
+    trajectory: Trajectory,
+    evaluation: Trajectory | None,
+    keys: tuple[jax.Array, jax.Array, jax.Array],
+    member_axis: str | None = None,
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """The iteration after its rollout: reward stage -> advantage_stage -> value_stage -> policy_stage, and
+    the metrics ``make_train``'s ``train_step`` returns. Pure; ``train_step`` is ``collect_stage`` then this.
+
+    Args:
+      reward_stage: as ``make_train`` resolves it (``engineered_reward_stage`` for NPG/DAPG on the env reward).
+      demos: ``check_demos``' dict, None for NPG without demos.
+      trajectory, evaluation: the sampled episodes (T, N, ...) and the mean-action ones (T, E, ...) or None,
+        from MJX (``collect_stage``) or from elsewhere (``experiments/reference_dapg.py``: the CPU reference env).
+      keys: (reward stage key, value fit key, the next iteration's ``TrainState.key``).
+    """
+    reward_key, value_key, next_key = keys
+    member_kwargs = {"member_axis": member_axis} if config.is_irl else {}  # the learned reward's fit schedule
+    state, rewards, reward_metrics = reward_stage(state, trajectory, reward_key, **member_kwargs)
+    advantages, targets = advantage_stage(config, state.value, trajectory, rewards)
+    value, value_metrics = value_stage(config, state.value, trajectory, targets, value_key)
+    policy, policy_metrics = policy_stage(config, state.policy, trajectory, advantages, demos, state.iteration,
+                                          member_axis)
+    new_state = state.replace(policy=policy, value=value, iteration=state.iteration + 1, key=next_key)
+    metrics = {
+        **rollout_metrics(config, trajectory, rewards),
+        **evaluation_metrics(config, evaluation),
+        **default_reward_metrics(),
+        **reward_metrics,
+        **value_metrics,
+        **policy_metrics,
+        "policy_kl": policy_metrics["mean_kl"],
+        "value_loss": value_metrics["value_mse_after"],
+    }
+    metrics["nonfinite"] = nonfinite_indicator(
+        trajectory, evaluation, rewards, new_state.policy, new_state.value, new_state.irl, metrics
+    )
+    metrics["iteration"] = state.iteration
+    return new_state, metrics
 
 
 def train(

@@ -1,0 +1,102 @@
+"""``experiments/reference_dapg.py``: NPG/DAPG's update (``train.learn_stage``) on episodes of the CPU reference env.
+
+The rollout is checked against ``evaluate.evaluate_reference`` (the same reference episodes, one env at a time)
+and against ``policy.sample_action`` / ``log_prob``; the script end to end for what it writes and refuses.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjx_irl.evaluate import evaluate_reference
+from mjx_irl.rl.policy import load_policy_npz, log_prob, mean_action
+from mjx_irl.rl.rollout import success_min_steps
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+DOOR_EXPERT = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dapg_policies" / "door.npz"
+sys.path.insert(0, str(EXPERIMENTS))
+from planner_fidelity import model_factory  # noqa: E402
+from reference_dapg import ReferencePool, iteration_draws, reference_rollout  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def door_pool():
+    pool = ReferencePool("door", "reference", 3, workers=2)
+    yield pool
+    pool.close()
+
+
+def test_mean_action_episodes_equal_the_reference_evaluation(door_pool):
+    expert = load_policy_npz(DOOR_EXPERT)
+    trajectory = reference_rollout(door_pool, expert, np.arange(3), np.zeros((200, 0, 28), np.float32), 200)
+    expected = evaluate_reference("door", DOOR_EXPERT, episodes=3, seed=0)  # env.reset(seed=i), one at a time
+    success = np.asarray(trajectory.goal_achieved).sum(axis=0) > success_min_steps("door")
+    returns = np.asarray(trajectory.rewards, np.float64).sum(axis=0)
+    assert success.mean() == expected["success_rate"]
+    np.testing.assert_allclose(returns.mean(), expected["return_mean"], rtol=1e-5)  # float32 rewards summed
+    np.testing.assert_allclose(returns.std(), expected["return_std"], rtol=1e-4)
+    # the time-major layout rl.rollout.rollout records
+    assert trajectory.obs.shape == (200, 3, 39) and trajectory.actions.shape == (200, 3, 28)
+    np.testing.assert_array_equal(trajectory.obs[1:], trajectory.next_obs[:-1])
+    np.testing.assert_array_equal(trajectory.step[:, 0], np.arange(200))
+    assert np.asarray(trajectory.done).sum() == 3 and bool(trajectory.done[-1].all())
+    np.testing.assert_array_equal(trajectory.done, trajectory.truncation)
+
+
+def test_sampled_actions_are_the_mean_plus_std_times_the_noise_given(door_pool):
+    expert = load_policy_npz(DOOR_EXPERT)
+    seeds, noise = iteration_draws(seed=4, iteration=2, batch=3, horizon=5, sampled=2, action_size=28)
+    again = iteration_draws(seed=4, iteration=2, batch=3, horizon=5, sampled=2, action_size=28)
+    np.testing.assert_array_equal(seeds, again[0])
+    np.testing.assert_array_equal(noise, again[1])
+    assert len(set(seeds.tolist())) == 3
+    trajectory = reference_rollout(door_pool, expert, seeds, noise, 5)
+    mean = np.asarray(mean_action(expert, trajectory.obs))
+    std = np.exp(np.asarray(expert.trainable["log_std"]))
+    np.testing.assert_allclose(trajectory.actions[:, :2], mean[:, :2] + std * noise, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(trajectory.actions[:, 2], mean[:, 2], rtol=1e-6, atol=1e-6)  # the evaluation env
+    np.testing.assert_allclose(trajectory.log_probs, log_prob(expert, trajectory.obs, trajectory.actions),
+                               rtol=1e-5, atol=1e-4)
+
+
+def test_envs_of_our_model_alive_at_once_keep_their_own_reset_parameters():
+    # The reference's resets write pen's target into the model: envs sharing one model would all end up with the
+    # target of the last reset (they did until 2026-12-18, when reference_dapg first ran 232 envs at once).
+    make_env = model_factory("ours", "pen")
+    first, second = make_env("pen"), make_env("pen")
+    obs_first, _ = first.reset(seed=0)
+    second.reset(seed=1)
+    np.testing.assert_array_equal(first._get_obs(), obs_first)  # 36-38: the target's orientation
+    assert not np.allclose(obs_first[36:39], second._get_obs()[36:39])
+
+
+def test_the_script_trains_and_writes_what_run_py_writes(tmp_path):
+    out = tmp_path / "run"
+    command = [sys.executable, str(EXPERIMENTS / "reference_dapg.py"), "--task", "door", "--method", "dapg",
+               "--demos", str(DOOR_EXPERT.parents[2] / "demos" / "dapg_human" / "door.npz"), "--bc-epochs", "1",
+               "--num-envs", "3", "--eval-episodes", "1", "--iterations", "2", "--checkpoint-every", "1",
+               "--workers", "1", "--model", "reference", "--out", str(out)]
+    done = subprocess.run(command, capture_output=True, text=True, cwd=EXPERIMENTS, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [row["iteration"] for row in rows] == [0, 1]
+    for row in rows:
+        assert row["policy_kl"] > 0 and row["demo_weight"] > 0 and row["nonfinite"] == 0  # KL ~ delta: test_rl_npg
+        assert {"success_rate", "eval_success_rate", "return_original", "value_loss"} <= row.keys()
+    config = json.loads((out / "config.json").read_text())
+    assert config["options"]["num_envs"] == 3 and config["reference"]["model"] == "reference"
+    assert sorted(p.name for p in (out / "policies").iterdir()) == ["policy_0001.npz", "policy_0002.npz"]
+    first, last = (load_policy_npz(out / "policies" / f"policy_000{i}.npz") for i in (1, 2))
+    assert not np.array_equal(first.trainable["log_std"], last.trainable["log_std"])  # a step was taken
+    assert (out / "plots" / "curves.png").stat().st_size > 0
+    # a second run into the same directory is refused, and so is a flag of run.py this script does not take
+    again = subprocess.run(command, capture_output=True, text=True, cwd=EXPERIMENTS, timeout=300)
+    assert again.returncode == 2 and "not empty" in again.stderr and "Traceback" not in again.stderr
+    refused = subprocess.run(command[:-2] + ["--out", str(tmp_path / "other"), "--beta", "0.1"],
+                             capture_output=True, text=True, cwd=EXPERIMENTS, timeout=300)
+    assert refused.returncode == 2 and "--beta" in refused.stderr and not (tmp_path / "other").exists()
+
