@@ -14,7 +14,7 @@ Why: on this machine's 2 CPU cores MJX steps pen at about 140 env steps/s, CPU M
 teachers for the tasks without an expert (pen) and answers CPU questions at the paper's batch size; it is not the
 product (that is the MJX trainer) and its figures are not MJX figures.
 
-Flags: the training flags of ``python -m mjx_irl.run`` (``--task``, ``--method dapg|npg``, ``--demos``,
+Flags: the training flags of ``python -m mjx_irl.run`` (``--task``, ``--method dapg|npg`` (default dapg), ``--demos``,
 ``--demo-weight``, ``--demo-weight-decay``, ``--bc-epochs``, ``--exploration-std``, ``--min-log-std``,
 ``--cg-start``, ``--npg-step-size``, ``--seed``, ``--iterations``, ``--num-envs``, ``--eval-episodes``,
 ``--checkpoint-every``, ``--out``, ``--overwrite``; the rest are refused), plus ``--init-policy NPZ`` (start from
@@ -44,6 +44,7 @@ import numpy as np
 from mjx_irl import runlog, train
 from mjx_irl import run as run_cli
 from mjx_irl.cli import UsageError
+from mjx_irl.demos import DemoError
 from mjx_irl.rl.policy import load_policy_npz, log_prob, mean_action, save_policy_npz, with_log_std
 from mjx_irl.rl.rollout import Trajectory
 from planner_fidelity import MODELS, model_factory  # experiments/planner_fidelity.py
@@ -203,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         if given:
             raise UsageError(f"not taken here: --{given[0].replace('_', '-')} (see --help)")
         args.preset = "paper"  # 200 trajectories unless --num-envs, DAPG's iteration count unless --iterations
+        args.method = args.method or "dapg"
         options = run_cli.resolve_options(args, None, "gpu")
         if options.method not in train.FORWARD_METHODS:
             raise UsageError(f"--method {options.method}: this script runs dapg or npg")
@@ -210,23 +212,33 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"--init-policy {args.init_policy}: no such file")
         if args.workers < 1:
             raise UsageError(f"--workers must be at least 1, got {args.workers}")
+        demo_set = run_cli.load_demo_set(options)
+        try:
+            initial_policy = None if args.init_policy is None else load_policy_npz(args.init_policy)
+        except (ValueError, KeyError, OSError) as error:
+            raise UsageError(f"--init-policy {args.init_policy}: not a policy npz ({error})") from None
+        sizes = run_cli.task_sizes(options.task)
+        if initial_policy is not None and (initial_policy.transform.in_shift.shape[0],
+                                           initial_policy.transform.out_shift.shape[0]) != sizes:
+            raise UsageError(f"--init-policy {args.init_policy}: maps {initial_policy.transform.in_shift.shape[0]} "
+                             f"observations to {initial_policy.transform.out_shift.shape[0]} actions; {options.task} "
+                             f"has {sizes[0]} and {sizes[1]}")
         out = args.out or Path("runs") / f"{options.task}-reference-{options.method}-{time.strftime('%Y%m%d-%H%M%S')}"
         if Path(out).is_dir() and any(Path(out).iterdir()) and not args.overwrite:  # run.py's check, no --resume
             raise UsageError(f"run directory {Path(out).absolute()} is not empty; pass --overwrite to move it aside")
         run_dir = runlog.prepare_run_dir(out, overwrite=args.overwrite)
-    except UsageError as error:
+    except (UsageError, DemoError) as error:
         print(f"reference_dapg: error: {error}", file=sys.stderr)
         return 2
 
     config = run_cli.train_config_of(options)
     env = run_cli.make_env(options.task)
-    demo_set = run_cli.load_demo_set(options)
     raw_demos = None if demo_set is None else train.demos_for_training(demo_set, env.episode_length)
     init_fn, _ = train.make_train(config, env, raw_demos)
     demos = train.check_demos(config, env, raw_demos)
     state = jax.jit(init_fn)(jax.random.PRNGKey(config.seed))
-    if args.init_policy is not None:
-        policy = load_policy_npz(args.init_policy)
+    if initial_policy is not None:
+        policy = initial_policy
         if options.exploration_std is not None:
             policy = with_log_std(policy, options.exploration_std)
         state = state.replace(policy=policy)
@@ -249,9 +261,12 @@ def main(argv: list[str] | None = None) -> int:
                 batch = reference_rollout(pool, state.policy, seeds, noise, env.episode_length)
                 rollout_seconds = time.perf_counter() - start
                 trajectory, evaluation = train.split_evaluation(config, batch)
-                _, reward_key, value_key, next_key = jax.random.split(state.key, 4)  # train_step's split
+                # Four keys as train_step splits them, in another order (the runs of RESULTS.md used this one);
+                # the first is unused: the rollout draws its resets and noise from (seed, iteration).
+                _, reward_key, value_key, next_key = jax.random.split(state.key, 4)
                 state, metrics = learn(state, trajectory, evaluation, (reward_key, value_key, next_key))
-                metrics = {name: float(value) for name, value in jax.device_get(metrics).items() if name != "iteration"}
+                metrics = {name: float(value) for name, value in jax.device_get(metrics).items()
+                           if name != "iteration"}  # the writer's own column
                 seconds = time.perf_counter() - start
                 metrics.update(iteration_seconds=seconds, rollout_seconds=rollout_seconds,
                                env_steps_per_second=(sampled + evaluation_episodes) * env.episode_length / seconds)

@@ -1,9 +1,9 @@
 """One jittable training iteration for every method, built from pure stages.
 
 ``train_step`` = collect_stage -> reward stage -> advantage_stage -> value_stage -> policy_stage (all after the
-collect is ``learn_stage``), with
-metrics from rollout_metrics (and, with ``evaluation_episodes``, evaluation_metrics of mean-action episodes
-collected in the same batch and used by no stage, as hand_dapg's per-iteration evaluation). As in mjrl
+collect is ``learn_stage``), with metrics from rollout_metrics (and, with ``evaluation_episodes``,
+evaluation_metrics of mean-action episodes collected in the same batch and used by no stage, as hand_dapg's
+per-iteration evaluation). As in mjrl
 (``batch_reinforce``), advantages use the value function of before this iteration's fit. The reward stage
 decides what the policy optimises:
   * NPG / DAPG: the env's engineered reward (``engineered_reward_stage``), or a swapped-in stage

@@ -602,6 +602,7 @@ SHIPPED_ROLLOUTS = [  # file, task, trajectories, horizon, reset seed of the gen
     ("hammer.npz", "hammer", 25, 200, 0),
     ("door.npz", "door", 25, 200, 0),
     ("pen.npz", "pen", 25, 100, 0),
+    ("pen_gpu_dapg.npz", "pen", 25, 100, 0),
     ("relocate.npz", "relocate", 25, 200, 0),
     ("relocate_100.npz", "relocate", 100, 200, 1),
     ("relocate_dart_100.npz", "relocate", 100, 200, 1),

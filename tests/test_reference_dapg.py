@@ -99,4 +99,9 @@ def test_the_script_trains_and_writes_what_run_py_writes(tmp_path):
     refused = subprocess.run(command[:-2] + ["--out", str(tmp_path / "other"), "--beta", "0.1"],
                              capture_output=True, text=True, cwd=EXPERIMENTS, timeout=300)
     assert refused.returncode == 2 and "--beta" in refused.stderr and not (tmp_path / "other").exists()
+    pen_policy = EXPERIMENTS.parent / "assets" / "policies" / "pen_reference_dapg.npz"
+    wrong_task = subprocess.run(command[:-2] + ["--out", str(tmp_path / "other"), "--init-policy", str(pen_policy)],
+                                capture_output=True, text=True, cwd=EXPERIMENTS, timeout=300)
+    assert wrong_task.returncode == 2 and "door has 39 and 28" in wrong_task.stderr
+    assert "Traceback" not in wrong_task.stderr and not (tmp_path / "other").exists()
 
