@@ -224,9 +224,7 @@ def main(argv: list[str] | None = None) -> int:
                              f"observations to {initial_policy.transform.out_shift.shape[0]} actions; {options.task} "
                              f"has {sizes[0]} and {sizes[1]}")
         out = args.out or Path("runs") / f"{options.task}-reference-{options.method}-{time.strftime('%Y%m%d-%H%M%S')}"
-        if Path(out).is_dir() and any(Path(out).iterdir()) and not args.overwrite:  # run.py's check, no --resume
-            raise UsageError(f"run directory {Path(out).absolute()} is not empty; pass --overwrite to move it aside")
-        run_dir = runlog.prepare_run_dir(out, overwrite=args.overwrite)
+        run_dir = runlog.prepare_run_dir(out, overwrite=args.overwrite, resumable=False)
     except (UsageError, DemoError) as error:
         print(f"reference_dapg: error: {error}", file=sys.stderr)
         return 2

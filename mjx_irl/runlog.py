@@ -93,7 +93,9 @@ def _aside_path(path: Path) -> Path:
     return candidate
 
 
-def prepare_run_dir(out: PathLike, *, resume: bool = False, overwrite: bool = False) -> RunDir:
+def prepare_run_dir(
+    out: PathLike, *, resume: bool = False, overwrite: bool = False, resumable: bool = True
+) -> RunDir:
     """Creates (or reopens) the run directory ``out``; checks everything before touching the disk.
 
     * missing or empty: created, a fresh run (``resume`` is then a no-op, so a requeued job that
@@ -101,7 +103,8 @@ def prepare_run_dir(out: PathLike, *, resume: bool = False, overwrite: bool = Fa
     * non-empty with ``resume``: reused as is (the caller restores the latest checkpoint);
     * non-empty with ``overwrite``: renamed to ``<out>.old-<YYYYmmdd-HHMMSS>`` (nothing is deleted)
       and a fresh empty directory is made;
-    * non-empty otherwise: ``UsageError``.
+    * non-empty otherwise: ``UsageError`` (its message offers ``--resume`` only if the caller is ``resumable``:
+      ``experiments/reference_dapg.py`` has no resume).
 
     Raises:
       UsageError: both flags, ``out`` is a file, the directory is in the way, or it cannot be made.
@@ -117,9 +120,8 @@ def prepare_run_dir(out: PathLike, *, resume: bool = False, overwrite: bool = Fa
         if non_empty and resume:
             return RunDir(path, resumed=True)
         if non_empty and not overwrite:
-            raise UsageError(
-                f"run directory {path} is not empty; pass --resume to continue it or --overwrite to move it aside"
-            )
+            hint = "--resume to continue it or --overwrite" if resumable else "--overwrite"
+            raise UsageError(f"run directory {path} is not empty; pass {hint} to move it aside")
         if non_empty:
             moved_aside = _aside_path(path)
             path.rename(moved_aside)

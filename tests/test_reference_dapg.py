@@ -96,6 +96,7 @@ def test_the_script_trains_and_writes_what_run_py_writes(tmp_path):
     # a second run into the same directory is refused, and so is a flag of run.py this script does not take
     again = subprocess.run(command, capture_output=True, text=True, cwd=EXPERIMENTS, timeout=300)
     assert again.returncode == 2 and "not empty" in again.stderr and "Traceback" not in again.stderr
+    assert "--resume" not in again.stderr  # this script has none
     refused = subprocess.run(command[:-2] + ["--out", str(tmp_path / "other"), "--beta", "0.1"],
                              capture_output=True, text=True, cwd=EXPERIMENTS, timeout=300)
     assert refused.returncode == 2 and "--beta" in refused.stderr and not (tmp_path / "other").exists()
