@@ -25,7 +25,8 @@ Writes into ``--out``: ``config.json`` (run.py's layout plus a ``reference`` ent
 ``experiments/compare_runs.py`` reads it), ``metrics.jsonl`` / ``.csv`` (run.py's metric names),
 ``policies/policy_NNNN.npz`` every ``--checkpoint-every`` iterations and at the end (``NNNN`` = iterations done;
 DAPG-expert layout, ``python -m mjx_irl.evaluate`` takes them) and ``plots/curves.png``. There is no resume: a
-continuation starts from a saved policy with ``--init-policy`` and a fresh value function.
+continuation starts from a saved policy with ``--init-policy`` and a fresh value function. Ctrl-C or SIGTERM stops
+the run after the iteration in progress, saves that iteration's policy and draws the curves (exit 130).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import multiprocessing
+import signal
 import sys
 import time
 from pathlib import Path
@@ -41,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_irl import runlog, train
+from mjx_irl import cli, runlog, train
 from mjx_irl import run as run_cli
 from mjx_irl.cli import UsageError
 from mjx_irl.demos import DemoError
@@ -78,10 +80,16 @@ def _worker(connection, task: str, model: str, num_envs: int) -> None:
     actions (n, act_dim)) with (obs (n, obs_dim), v0 rewards (n,), success flags (n,))."""
     from mjx_irl.envs.reference import v0_reward
 
+    # Ctrl-C in a terminal reaches the whole process group; the parent decides when to stop (after the iteration
+    # in progress) and then sends "close".
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     make_env = model_factory(model, task)
     envs = [make_env(task) for _ in range(num_envs)]
     while True:
-        command, payload = connection.recv()
+        try:
+            command, payload = connection.recv()
+        except (EOFError, ConnectionError):  # the parent is gone (killed): nothing left to answer
+            return
         if command == "reset":
             connection.send(np.stack([env.reset(seed=int(seed))[0] for env, seed in zip(envs, payload)]))
         elif command == "step":
@@ -187,6 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = run_cli.build_parser()
     parser.prog = "python experiments/reference_dapg.py"
     parser.description = __doc__.split("\n\n")[0]
+    parser.epilog = ("Exit status: 0 done, 2 bad input (nothing written), 130 interrupted (Ctrl-C or SIGTERM: after "
+                     "the iteration in progress, whose policy is saved; --init-policy continues from it).")
     parser.add_argument("--init-policy", type=Path, metavar="NPZ",
                         help="start from this policy (DAPG-expert npz layout) instead of behaviour cloning")
     parser.add_argument("--model", choices=MODELS, default="ours",
@@ -250,8 +260,9 @@ def main(argv: list[str] | None = None) -> int:
     pool = ReferencePool(options.task, args.model, sampled + evaluation_episodes, args.workers)
     print(f"{options.task} {options.method} on CPU MuJoCo ({args.model} model), {sampled} + {evaluation_episodes} "
           f"episodes per iteration, {args.workers} workers -> {run_dir.path}", flush=True)
+    done = 0
     try:
-        with runlog.MetricsWriter(run_dir, tensorboard=False) as writer:
+        with runlog.MetricsWriter(run_dir, tensorboard=False) as writer, cli.DeferredInterrupt() as interrupt:
             for iteration in range(config.iterations):
                 start = time.perf_counter()
                 seeds, noise = iteration_draws(config.seed, iteration, sampled + evaluation_episodes,
@@ -270,17 +281,24 @@ def main(argv: list[str] | None = None) -> int:
                                env_steps_per_second=(sampled + evaluation_episodes) * env.episode_length / seconds)
                 writer.write(iteration, metrics)
                 done = iteration + 1
-                if done % options.checkpoint_every == 0 or done == config.iterations:
-                    save_policy_npz(state.policy, run_dir.path / "policies" / f"policy_{done:04d}.npz")
+                policy_path = run_dir.path / "policies" / f"policy_{done:04d}.npz"
+                if done % options.checkpoint_every == 0 or done == config.iterations or interrupt.requested:
+                    save_policy_npz(state.policy, policy_path)
                 evaluation_text = (f" eval {metrics['eval_success_rate']:.2f}" if evaluation_episodes else "")
                 print(f"iteration {iteration:4d}  success {metrics['success_rate']:.2f}{evaluation_text}  return "
                       f"{metrics['return_original']:9.1f}  kl {metrics['policy_kl']:.4f}  {seconds:5.1f} s", flush=True)
+                if interrupt.requested:
+                    break
     finally:
         pool.close()
     keys = ["success_rate", "return_original"] + (["eval_success_rate"] if evaluation_episodes else [])
     runlog.plot_curves(run_dir.metrics_jsonl, run_dir.plots_dir / "curves.png", keys,
                        title=f"{options.task} {options.method}, CPU MuJoCo ({args.model} model)")
     print(f"written: {run_dir.path}")
+    if done < config.iterations:
+        print(f"reference_dapg: interrupted after {done} of {config.iterations} iterations; its policy: {policy_path} "
+              f"(continue with --init-policy {policy_path})", file=sys.stderr)
+        return 130
     return 0
 
 

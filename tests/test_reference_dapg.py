@@ -5,8 +5,11 @@ and against ``policy.sample_action`` / ``log_prob``; the script end to end for w
 """
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -106,3 +109,50 @@ def test_the_script_trains_and_writes_what_run_py_writes(tmp_path):
     assert wrong_task.returncode == 2 and "door has 39 and 28" in wrong_task.stderr
     assert "Traceback" not in wrong_task.stderr and not (tmp_path / "other").exists()
 
+
+def test_ctrl_c_stops_after_the_iteration_in_progress_and_saves_its_policy(tmp_path):
+    """Ctrl-C reaches the whole process group (the workers too): the run stops after the iteration in progress
+    with its policy and curves saved, exit 130, and no worker traceback."""
+    out = tmp_path / "run"
+    command = [sys.executable, str(EXPERIMENTS / "reference_dapg.py"), "--task", "door", "--method", "npg",
+               "--num-envs", "2", "--eval-episodes", "0", "--iterations", "200", "--checkpoint-every", "100",
+               "--workers", "2", "--model", "reference", "--out", str(out)]
+    process = subprocess.Popen(command, cwd=EXPERIMENTS, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               start_new_session=True)  # its own process group, as a terminal's job
+    try:
+        deadline = time.monotonic() + 600
+        while not ((out / "metrics.jsonl").exists() and (out / "metrics.jsonl").read_text().count("\n") >= 1):
+            assert process.poll() is None, process.stderr.read().decode()[-2000:]
+            assert time.monotonic() < deadline, "no iteration within 600 s"
+            time.sleep(0.05)
+        os.killpg(process.pid, signal.SIGINT)
+        stderr = process.communicate(timeout=300)[1].decode()
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+    assert process.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr, stderr[-2000:]
+    done = len((out / "metrics.jsonl").read_text().splitlines())
+    assert 1 <= done < 200
+    policy = out / "policies" / f"policy_{done:04d}.npz"
+    assert sorted(p.name for p in (out / "policies").iterdir()) == [policy.name]  # not a multiple of 100
+    load_policy_npz(policy)
+    assert (out / "plots" / "curves.png").stat().st_size > 0
+    last_line = stderr.strip().splitlines()[-1]
+    assert last_line.startswith(f"reference_dapg: interrupted after {done} of 200 iterations")
+    assert f"--init-policy {policy}" in last_line
+    assert live_members(process.pid) == []  # the workers are gone with it
+
+
+def live_members(group: int) -> list[int]:
+    """Processes of a process group that have not exited (zombies excluded: a container's PID 1 may not reap the
+    orphans it inherits)."""
+    members = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, pgrp, ...
+        except OSError:  # exited meanwhile
+            continue
+        if int(fields[2]) == group and fields[0] != "Z":
+            members.append(int(stat.parent.name))
+    return members
