@@ -156,3 +156,17 @@ def live_members(group: int) -> list[int]:
         if int(fields[2]) == group and fields[0] != "Z":
             members.append(int(stat.parent.name))
     return members
+
+
+@pytest.mark.parametrize("name", ["pen_reference_dapg", "pen_reference_dapg_bc"])
+def test_shipped_pen_policies_are_what_their_provenance_says(name):
+    """The file is the one its .json hashed, and the reference env reproduces the evaluation recorded there."""
+    import hashlib
+
+    npz = EXPERIMENTS.parent / "assets" / "policies" / f"{name}.npz"
+    provenance = json.loads(npz.with_suffix(".json").read_text())
+    assert hashlib.sha256(npz.read_bytes()).hexdigest() == provenance["sha256"]
+    recorded = provenance["reference_evaluation"]
+    measured = evaluate_reference("pen", npz, episodes=recorded["episodes"], seed=0)
+    assert measured["success_rate"] == recorded["success_rate"]
+    np.testing.assert_allclose(measured["return_mean"], recorded["return_mean"], rtol=1e-6)
