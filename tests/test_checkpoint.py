@@ -22,6 +22,7 @@ import pytest
 from flax import struct
 
 from mjx_irl import checkpoint, cli, runlog
+from child_process import metrics_rows, wait_until
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -289,13 +290,8 @@ def test_sigkill_mid_run_then_resume_matches_the_uninterrupted_run(tmp_path):
         [sys.executable, __file__, str(out), str(total), "0.15"], env=env, cwd=REPO_ROOT, stderr=subprocess.PIPE
     )
     try:
-        deadline = time.monotonic() + 25
-        while time.monotonic() < deadline and child.poll() is None:
-            steps = [p.name for p in (out / "checkpoints").glob("step_*")] if (out / "checkpoints").exists() else []
-            lines = (out / "metrics.jsonl").read_text().count("\n") if (out / "metrics.jsonl").exists() else 0
-            if "step_00000006" in steps and lines >= 7:
-                break
-            time.sleep(0.02)
+        wait_until(child, lambda: (out / "checkpoints" / "step_00000006").exists() and metrics_rows(out) >= 7, 25,
+                   "sixth checkpoint and seventh iteration")
         child.send_signal(signal.SIGKILL)
         _, stderr = child.communicate(timeout=10)
     finally:

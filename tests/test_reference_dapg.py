@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ import pytest
 from mjx_irl.evaluate import evaluate_reference
 from mjx_irl.rl.policy import load_policy_npz, log_prob, mean_action
 from mjx_irl.rl.rollout import success_min_steps
+from child_process import metrics_rows, wait_until
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 DOOR_EXPERT = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dapg_policies" / "door.npz"
@@ -120,11 +120,7 @@ def test_ctrl_c_stops_after_the_iteration_in_progress_and_saves_its_policy(tmp_p
     process = subprocess.Popen(command, cwd=EXPERIMENTS, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                start_new_session=True)  # its own process group, as a terminal's job
     try:
-        deadline = time.monotonic() + 600
-        while not ((out / "metrics.jsonl").exists() and (out / "metrics.jsonl").read_text().count("\n") >= 1):
-            assert process.poll() is None, process.stderr.read().decode()[-2000:]
-            assert time.monotonic() < deadline, "no iteration within 600 s"
-            time.sleep(0.05)
+        wait_until(process, lambda: metrics_rows(out) >= 1, 600, "iteration")
         os.killpg(process.pid, signal.SIGINT)
         stderr = process.communicate(timeout=300)[1].decode()
     finally:

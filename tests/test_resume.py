@@ -13,7 +13,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -21,6 +20,7 @@ import numpy as np
 import pytest
 
 from mjx_irl import checkpoint, run, runlog
+from child_process import metrics_rows, wait_until
 from test_run_cli import TINY, cache_env, call, point_mass_demos
 
 ITERATIONS = 4
@@ -100,11 +100,7 @@ def test_sigkill_mid_run_then_resume_equals_the_uninterrupted_run(tmp_path, demo
                "--sleep-per-iteration", "2"]
     process = subprocess.Popen(command, env=cache_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 300
-        while not (out / "checkpoints" / "step_00000002" / "manifest.json").exists():
-            assert process.poll() is None, process.stderr.read().decode()[-2000:]
-            assert time.monotonic() < deadline, "no checkpoint within 300 s"
-            time.sleep(0.1)
+        wait_until(process, (out / "checkpoints" / "step_00000002" / "manifest.json").exists, 300, "checkpoint")
         os.kill(process.pid, signal.SIGKILL)
         process.wait(timeout=30)
     finally:
@@ -127,11 +123,7 @@ def test_sigterm_saves_the_last_completed_iteration_and_the_plots_then_resume_eq
                "--checkpoint-every", str(ITERATIONS), "--sleep-per-iteration", "2"]
     process = subprocess.Popen(command, env=cache_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 300
-        while not ((out / "metrics.jsonl").exists() and len(jsonl_rows(out)) == 3):
-            assert process.poll() is None, process.stderr.read().decode()[-2000:]
-            assert time.monotonic() < deadline, "no third iteration within 300 s"
-            time.sleep(0.05)
+        wait_until(process, lambda: metrics_rows(out) == 3, 300, "third iteration")
         os.kill(process.pid, signal.SIGTERM)
         stderr = process.communicate(timeout=120)[1].decode()
     finally:
