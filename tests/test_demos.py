@@ -603,6 +603,7 @@ SHIPPED_ROLLOUTS = [  # file, task, trajectories, horizon, reset seed of the gen
     ("door.npz", "door", 25, 200, 0),
     ("pen.npz", "pen", 25, 100, 0),
     ("pen_gpu_dapg.npz", "pen", 25, 100, 0),
+    ("pen_100.npz", "pen", 100, 100, 1),
     ("relocate.npz", "relocate", 25, 200, 0),
     ("relocate_100.npz", "relocate", 100, 200, 1),
     ("relocate_dart_100.npz", "relocate", 100, 200, 1),
@@ -618,21 +619,27 @@ def test_shipped_rollout_demos_are_successful_full_length_episodes_of_their_task
     assert all(np.isfinite(r).all() for r in shipped.rewards)
 
 
-def test_the_dart_relocate_demos_store_the_policys_noise_free_actions():
-    shipped = demos.load_demos(REPO / "assets" / "demos" / "relocate_dart_100.npz", task="relocate")
-    policy_npz = REPO / "assets" / "policies" / "relocate_dart.npz"
+@pytest.mark.parametrize("name, task, policy, execution_noise_std", [
+    ("relocate_dart_100.npz", "relocate", "relocate_dart.npz", 0.05),  # DART: the executed actions were noisy
+    ("pen_100.npz", "pen", "pen_reference_dapg_bc.npz", 0.0),
+])
+def test_shipped_demos_store_their_named_policys_noise_free_actions(name, task, policy, execution_noise_std):
+    shipped = demos.load_demos(REPO / "assets" / "demos" / name, task=task)
+    policy_npz = REPO / "assets" / "policies" / policy
     meta = shipped.metadata
-    assert meta["execution_noise_std"] == 0.05 and meta["policy_checkpoint"] == "assets/policies/relocate_dart.npz"
+    assert meta["execution_noise_std"] == execution_noise_std
+    assert meta["policy_checkpoint"] == f"assets/policies/{policy}"
     assert meta["policy_sha256"] == hashlib.sha256(policy_npz.read_bytes()).hexdigest()
     for obs, actions in list(zip(shipped.observations, shipped.actions))[:10]:
         # 1e-5: float32 matmuls summed in a different order (XLA vs numpy), as for generate's own test.
         np.testing.assert_allclose(actions, numpy_dapg_mean_action(policy_npz, obs), rtol=1e-5, atol=1e-5)
 
 
-def test_the_100_relocate_demos_come_from_other_resets_than_the_25():
+@pytest.mark.parametrize("task, drawn", [("relocate", ("obj_pos", "target_pos")), ("pen", ("desired_orien",))])
+def test_the_100_demos_come_from_other_resets_than_the_25(task, drawn):
     def starts(name):
-        shipped = demos.load_demos(REPO / "assets" / "demos" / name, task="relocate")
-        return {tuple(np.round(np.concatenate([p["obj_pos"], p["target_pos"]]), 6)) for p in shipped.reset_params}
+        shipped = demos.load_demos(REPO / "assets" / "demos" / name, task=task)
+        return {tuple(np.round(np.concatenate([p[k] for k in drawn]), 6)) for p in shipped.reset_params}
 
-    first, more = starts("relocate.npz"), starts("relocate_100.npz")
+    first, more = starts(f"{task}.npz"), starts(f"{task}_100.npz")
     assert len(first) == 25 and len(more) == 100 and not first & more
