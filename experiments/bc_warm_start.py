@@ -37,8 +37,9 @@ def main() -> None:
                              "for python -m mjx_irl.evaluate or --init-policy")
     args = parser.parse_args()
     if args.save_policies:
-        taken = [str(clone_path(args.save_policies, demos, epochs)) for demos in args.demos.split(",")
-                 for epochs in args.epochs.split(",") if clone_path(args.save_policies, demos, epochs).exists()]
+        targets = [clone_path(args.save_policies, demos, epochs)
+                   for demos in args.demos.split(",") for epochs in args.epochs.split(",")]
+        taken = [str(target) for target in targets if target.exists()]
         if taken:
             parser.error(f"--save-policies would overwrite {', '.join(taken)}")
         Path(args.save_policies).mkdir(parents=True, exist_ok=True)
