@@ -1,4 +1,4 @@
-"""NPG / DAPG on episodes simulated by CPU MuJoCo: the trainer's own update, the reference env's physics.
+"""Training on episodes simulated by CPU MuJoCo: the trainer's own update, the reference env's physics.
 
     python experiments/reference_dapg.py --task pen --method dapg --demos assets/demos/pen.npz \
         --init-policy assets/policies/pen_dapg.npz --num-envs 200 --iterations 100 --eval-episodes 32 \
@@ -6,27 +6,32 @@
 
 Each iteration rolls out ``--num-envs`` sampled and ``--eval-episodes`` mean-action episodes in the
 Gymnasium-Robotics env (``mjx_irl.envs.reference``: its reset, observation, dense v0 reward and success flag),
-stepped in lockstep by ``--workers`` processes, and hands them to ``train.learn_stage``: the same GAE, value fit
-and NPG / DAPG step, jitted, as ``python -m mjx_irl.run``. Nothing of the update is re-implemented here.
+stepped in lockstep by ``--workers`` processes, and hands them to ``train.learn_stage``: the same reward stage
+(the engineered reward for NPG / DAPG; for the IRL methods the discriminator fit, noise samples and reward
+normalisation of ``train.learned_reward_stage``), GAE, value fit and NPG / DAPG step, jitted, as
+``python -m mjx_irl.run``. Nothing of the update is re-implemented here.
 
 Why: on this machine's 2 CPU cores MJX steps pen at about 140 env steps/s, CPU MuJoCo at about 2,300 per core
 (RESULTS.md), so an iteration of the paper's 200 pen trajectories takes seconds instead of minutes. It makes
 teachers for the tasks without an expert (pen) and answers CPU questions at the paper's batch size; it is not the
 product (that is the MJX trainer) and its figures are not MJX figures.
 
-Flags: the training flags of ``python -m mjx_irl.run`` (``--task``, ``--method dapg|npg`` (default dapg), ``--demos``,
-``--demo-weight``, ``--demo-weight-decay``, ``--bc-epochs``, ``--exploration-std``, ``--min-log-std``,
-``--cg-start``, ``--npg-step-size``, ``--seed``, ``--iterations``, ``--num-envs``, ``--eval-episodes``,
-``--checkpoint-every``, ``--out``, ``--overwrite``; the rest are refused), plus ``--init-policy NPZ`` (start from
-this policy instead of behaviour cloning; ``--exploration-std`` then sets its std), ``--model`` (the model CPU
-MuJoCo simulates: ``experiments/planner_fidelity.MODELS``; ``ours`` is our MJX-edited model) and ``--workers``.
+Flags: the training flags of ``python -m mjx_irl.run`` (``--task``, ``--method`` (default dapg; the IRL methods
+ours, ours-no-noise, airl, gail too), ``--beta``, ``--omega``, ``--mask``, ``--demos``, ``--demo-weight``,
+``--demo-weight-decay``, ``--bc-epochs``, ``--exploration-std``, ``--min-log-std``, ``--cg-start``,
+``--npg-step-size``, ``--seed``, ``--iterations``, ``--num-envs``, ``--eval-episodes``, ``--checkpoint-every``,
+``--out``, ``--overwrite``; the rest are refused), plus ``--init-policy NPZ`` (start from this policy instead of
+behaviour cloning; ``--exploration-std`` then sets its std), ``--model`` (the model CPU MuJoCo simulates:
+``experiments/planner_fidelity.MODELS``; ``ours`` is our MJX-edited model) and ``--workers``.
 
 Writes into ``--out``: ``config.json`` (run.py's layout plus a ``reference`` entry, so
 ``experiments/compare_runs.py`` reads it), ``metrics.jsonl`` / ``.csv`` (run.py's metric names),
 ``policies/policy_NNNN.npz`` every ``--checkpoint-every`` iterations and at the end (``NNNN`` = iterations done;
 DAPG-expert layout, ``python -m mjx_irl.evaluate`` takes them) and ``plots/curves.png``. There is no resume: a
 continuation starts from a saved policy with ``--init-policy`` and a fresh value function. Ctrl-C or SIGTERM stops
-the run after the iteration in progress, saves that iteration's policy and draws the curves (exit 130).
+the run after the iteration in progress, saves that iteration's policy and draws the curves (exit 130). The
+learned reward of an IRL run is not saved: its curves are the result, and a continuation with ``--init-policy``
+starts a new discriminator (run.py's checkpoints and ``python -m mjx_irl.export`` are the MJX trainer's).
 """
 
 from __future__ import annotations
@@ -52,9 +57,9 @@ from mjx_irl.rl.rollout import Trajectory
 from planner_fidelity import MODELS, model_factory  # experiments/planner_fidelity.py
 from report import git_commit  # experiments/report.py
 
-# run.py flags this script does not take: they concern MJX, IRL, sweeps or run.py's checkpoints.
-REFUSED_FLAGS = ("beta", "omega", "mask", "cone", "sweep", "sweep_chunk", "devices", "resume", "fixed_reward",
-                 "seeds", "preset", "cg_iterations")
+# run.py flags this script does not take: they concern MJX, sweeps, frozen rewards or run.py's checkpoints.
+REFUSED_FLAGS = ("cone", "sweep", "sweep_chunk", "devices", "resume", "fixed_reward", "seeds", "preset",
+                 "cg_iterations")
 _mean_action, _log_prob = jax.jit(mean_action), jax.jit(log_prob)
 
 
@@ -196,7 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.prog = "python experiments/reference_dapg.py"
     parser.description = __doc__.split("\n\n")[0]
     parser.epilog = ("Exit status: 0 done, 2 bad input (nothing written), 130 interrupted (Ctrl-C or SIGTERM: after "
-                     "the iteration in progress, whose policy is saved; --init-policy continues from it).")
+                     "the iteration in progress, whose policy is saved; --init-policy continues from it, for an IRL method "
+                     "with a new discriminator).")
     parser.add_argument("--init-policy", type=Path, metavar="NPZ",
                         help="start from this policy (DAPG-expert npz layout) instead of behaviour cloning")
     parser.add_argument("--model", choices=MODELS, default="ours",
@@ -216,8 +222,6 @@ def main(argv: list[str] | None = None) -> int:
         args.preset = "paper"  # 200 trajectories unless --num-envs, DAPG's iteration count unless --iterations
         args.method = args.method or "dapg"
         options = run_cli.resolve_options(args, None, "gpu")
-        if options.method not in train.FORWARD_METHODS:
-            raise UsageError(f"--method {options.method}: this script runs dapg or npg")
         if args.init_policy is not None and not args.init_policy.is_file():
             raise UsageError(f"--init-policy {args.init_policy}: no such file")
         if args.workers < 1:
@@ -253,8 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     init_policy = None if args.init_policy is None else str(args.init_policy.absolute())
     runlog.write_config(run_dir, ReferenceRunConfig(options, config, ReferenceSettings(
         args.model, args.workers, init_policy, git_commit())))
+    reward_stage = train.learned_reward_stage(config, demos) if config.is_irl else train.engineered_reward_stage
     learn = jax.jit(lambda s, trajectory, evaluation, keys: train.learn_stage(
-        config, train.engineered_reward_stage, demos, s, trajectory, evaluation, keys))
+        config, reward_stage, demos, s, trajectory, evaluation, keys))
     (run_dir.path / "policies").mkdir(exist_ok=True)
     sampled, evaluation_episodes = config.num_trajectories, config.evaluation_episodes
     pool = ReferencePool(options.task, args.model, sampled + evaluation_episodes, args.workers)
@@ -285,13 +290,16 @@ def main(argv: list[str] | None = None) -> int:
                 if done % options.checkpoint_every == 0 or done == config.iterations or interrupt.requested:
                     save_policy_npz(state.policy, policy_path)
                 evaluation_text = (f" eval {metrics['eval_success_rate']:.2f}" if evaluation_episodes else "")
+                reward_text = (f"  disc loss {metrics['discriminator_loss']:.3f}" if config.is_irl else "")
                 print(f"iteration {iteration:4d}  success {metrics['success_rate']:.2f}{evaluation_text}  return "
-                      f"{metrics['return_original']:9.1f}  kl {metrics['policy_kl']:.4f}  {seconds:5.1f} s", flush=True)
+                      f"{metrics['return_original']:9.1f}{reward_text}  kl {metrics['policy_kl']:.4f}  "
+                      f"{seconds:5.1f} s", flush=True)
                 if interrupt.requested:
                     break
     finally:
         pool.close()
-    keys = ["success_rate", "return_original"] + (["eval_success_rate"] if evaluation_episodes else [])
+    keys = (["success_rate", "return_original"] + (["eval_success_rate"] if evaluation_episodes else [])
+            + (["return_learned", "discriminator_loss"] if config.is_irl else []))
     runlog.plot_curves(run_dir.metrics_jsonl, run_dir.plots_dir / "curves.png", keys,
                        title=f"{options.task} {options.method}, CPU MuJoCo ({args.model} model)")
     print(f"written: {run_dir.path}")

@@ -407,6 +407,15 @@ def irl_reward_stage(
     return state.replace(irl=irl), rewards, metrics
 
 
+def learned_reward_stage(config: TrainConfig, demos: Mapping[str, jax.Array]) -> RewardStage:
+    """The reward stage of the IRL methods: ``irl_reward_stage`` against the demos' expert transitions.
+
+    ``demos``: ``check_demos``' dict (its ``padded_*`` arrays). ``make_train`` and ``learn_stage``'s other callers
+    (``experiments/reference_dapg.py``) take it from here.
+    """
+    return functools.partial(irl_reward_stage, config, expert_transitions(demos))
+
+
 def advantage_stage(
     config: TrainConfig, value: ValueState, trajectory: Trajectory, rewards: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -594,12 +603,11 @@ def make_train(
         if not indices or max(indices) >= env.observation_size:
             raise ValueError(f"fixed reward sees obs dims {indices}, not all in a {env.observation_size}-dim obs")
         reward_stage = functools.partial(fixed_reward_stage, fixed_reward)
-    spec = expert = expert_steps = None
+    spec = expert_steps = None
     if config.is_irl:
         spec = make_discriminator(config.irl, env.observation_size, env.task_feature_indices)
-        expert = expert_transitions(demos)
         expert_steps = demo_steps(demos["padded_observations"], demos["padded_actions"], demos["padded_mask"])
-        reward_stage = functools.partial(irl_reward_stage, config, expert)
+        reward_stage = learned_reward_stage(config, demos)
 
     def init_fn(key: jax.Array, hyperparams: IRLHyperparams | None = None) -> TrainState:
         policy_key, value_key, bc_key, irl_key, state_key = jax.random.split(key, 5)

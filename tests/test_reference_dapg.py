@@ -100,14 +100,46 @@ def test_the_script_trains_and_writes_what_run_py_writes(tmp_path):
     again = subprocess.run(command, capture_output=True, text=True, cwd=EXPERIMENTS, timeout=300)
     assert again.returncode == 2 and "not empty" in again.stderr and "Traceback" not in again.stderr
     assert "--resume" not in again.stderr  # this script has none
-    refused = subprocess.run(command[:-2] + ["--out", str(tmp_path / "other"), "--beta", "0.1"],
+    refused = subprocess.run(command[:-2] + ["--out", str(tmp_path / "other"), "--cone", "elliptic"],
                              capture_output=True, text=True, cwd=EXPERIMENTS, timeout=300)
-    assert refused.returncode == 2 and "--beta" in refused.stderr and not (tmp_path / "other").exists()
+    assert refused.returncode == 2 and "--cone" in refused.stderr and not (tmp_path / "other").exists()
+    # run.py's own checks of the flags apply: noise samples belong to method ours
+    not_ours = subprocess.run(command[:-2] + ["--out", str(tmp_path / "other"), "--omega", "0.1"],
+                              capture_output=True, text=True, cwd=EXPERIMENTS, timeout=300)
+    assert not_ours.returncode == 2 and "omega" in not_ours.stderr and "Traceback" not in not_ours.stderr
+    assert not (tmp_path / "other").exists()
     pen_policy = EXPERIMENTS.parent / "assets" / "policies" / "pen_reference_dapg.npz"
     wrong_task = subprocess.run(command[:-2] + ["--out", str(tmp_path / "other"), "--init-policy", str(pen_policy)],
                                 capture_output=True, text=True, cwd=EXPERIMENTS, timeout=300)
     assert wrong_task.returncode == 2 and "door has 39 and 28" in wrong_task.stderr
     assert "Traceback" not in wrong_task.stderr and not (tmp_path / "other").exists()
+
+
+def test_an_irl_method_fits_its_discriminator_on_the_reference_episodes(tmp_path):
+    """``--method ours``: the policy's reward is the learned one (its return differs from the engineered one),
+    a discriminator fit runs on every early iteration (the ramp starts at one policy update per fit) against
+    expert, policy and noise samples, and the normaliser's statistics are logged."""
+    out = tmp_path / "run"
+    command = [sys.executable, str(EXPERIMENTS / "reference_dapg.py"), "--task", "door", "--method", "ours",
+               "--beta", "0.1", "--demos", str(DOOR_EXPERT.parents[2] / "demos" / "dapg_human" / "door.npz"),
+               "--bc-epochs", "1", "--num-envs", "3", "--eval-episodes", "0", "--iterations", "2",
+               "--checkpoint-every", "2", "--workers", "1", "--model", "reference", "--out", str(out)]
+    done = subprocess.run(command, capture_output=True, text=True, cwd=EXPERIMENTS, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "disc loss" in done.stdout
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [row["iteration"] for row in rows] == [0, 1]
+    for row in rows:
+        assert row["discriminator_fitted"] == 1 and row["nonfinite"] == 0
+        assert np.isfinite(row["discriminator_loss"]) and row["discriminator_loss"] > 0
+        for kind in ("expert", "policy", "noise"):
+            assert 0 <= row[f"discriminator_accuracy_{kind}"] <= 1
+        assert row["return_learned"] != row["return_original"]
+    assert rows[1]["discriminator_fits"] == 2
+    # beta 0.1 moved the normaliser off its start (mean 0, std 1) after the first fit
+    assert rows[1]["reward_norm_mean"] != 0 and rows[1]["reward_norm_std"] != 1
+    config = json.loads((out / "config.json").read_text())
+    assert config["options"]["method"] == "ours" and config["train"]["irl"]["reward_norm_step"] == 0.1
 
 
 def test_ctrl_c_stops_after_the_iteration_in_progress_and_saves_its_policy(tmp_path):
