@@ -8,7 +8,7 @@ Each iteration rolls out ``--num-envs`` sampled and ``--eval-episodes`` mean-act
 Gymnasium-Robotics env (``mjx_irl.envs.reference``: its reset, observation, dense v0 reward and success flag),
 stepped in lockstep by ``--workers`` processes, and hands them to ``train.learn_stage``: the same reward stage
 (the engineered reward for NPG / DAPG; for the IRL methods the discriminator fit, noise samples and reward
-normalisation of ``train.learned_reward_stage``), GAE, value fit and NPG / DAPG step, jitted, as
+normalisation of ``train.resolve_reward_stage``; a frozen one with ``--fixed-reward``), GAE, value fit and NPG / DAPG step, jitted, as
 ``python -m mjx_irl.run``. Nothing of the update is re-implemented here.
 
 Why: on this machine's 2 CPU cores MJX steps pen at about 140 env steps/s, CPU MuJoCo at about 2,300 per core
@@ -20,18 +20,20 @@ Flags: the training flags of ``python -m mjx_irl.run`` (``--task``, ``--method``
 ours, ours-no-noise, airl, gail too), ``--beta``, ``--omega``, ``--mask``, ``--demos``, ``--demo-weight``,
 ``--demo-weight-decay``, ``--bc-epochs``, ``--exploration-std``, ``--min-log-std``, ``--cg-start``,
 ``--npg-step-size``, ``--seed``, ``--iterations``, ``--num-envs``, ``--eval-episodes``, ``--checkpoint-every``,
-``--out``, ``--overwrite``; the rest are refused), plus ``--init-policy NPZ`` (start from this policy instead of
-behaviour cloning; ``--exploration-std`` then sets its std), ``--model`` (the model CPU MuJoCo simulates:
-``experiments/planner_fidelity.MODELS``; ``ours`` is our MJX-edited model) and ``--workers``.
+``--fixed-reward`` (default method then npg), ``--out``, ``--overwrite``; the rest are refused), plus ``--init-policy NPZ`` (start from this
+policy instead of behaviour cloning; ``--exploration-std`` then sets its std), ``--model`` (the model CPU MuJoCo
+simulates: ``experiments/planner_fidelity.MODELS``; ``ours`` is our MJX-edited model) and ``--workers``.
 
 Writes into ``--out``: ``config.json`` (run.py's layout plus a ``reference`` entry, so
 ``experiments/compare_runs.py`` reads it), ``metrics.jsonl`` / ``.csv`` (run.py's metric names),
 ``policies/policy_NNNN.npz`` every ``--checkpoint-every`` iterations and at the end (``NNNN`` = iterations done;
 DAPG-expert layout, ``python -m mjx_irl.evaluate`` takes them) and ``plots/curves.png``. There is no resume: a
 continuation starts from a saved policy with ``--init-policy`` and a fresh value function. Ctrl-C or SIGTERM stops
-the run after the iteration in progress, saves that iteration's policy and draws the curves (exit 130). The
-learned reward of an IRL run is not saved: its curves are the result, and a continuation with ``--init-policy``
-starts a new discriminator (run.py's checkpoints and ``python -m mjx_irl.export`` are the MJX trainer's).
+the run after the iteration in progress, saves that iteration's policy and draws the curves (exit 130). An IRL
+run also writes ``export/`` (``mjx_irl.export``'s layout: the last policy and learned reward) at its end or
+interruption, for ``experiments/reward_landscape.py`` and ``--fixed-reward`` (here or in run.py); a continuation
+with ``--init-policy`` starts a new discriminator. ``--fixed-reward EXPORT`` trains NPG / DAPG on that frozen
+reward, as run.py's.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_irl import cli, runlog, train
+from mjx_irl import cli, export, runlog, train
 from mjx_irl import run as run_cli
 from mjx_irl.cli import UsageError
 from mjx_irl.demos import DemoError
@@ -57,9 +59,8 @@ from mjx_irl.rl.rollout import Trajectory
 from planner_fidelity import MODELS, model_factory  # experiments/planner_fidelity.py
 from report import git_commit  # experiments/report.py
 
-# run.py flags this script does not take: they concern MJX, sweeps, frozen rewards or run.py's checkpoints.
-REFUSED_FLAGS = ("cone", "sweep", "sweep_chunk", "devices", "resume", "fixed_reward", "seeds", "preset",
-                 "cg_iterations")
+# run.py flags this script does not take: they concern MJX, sweeps or run.py's checkpoints.
+REFUSED_FLAGS = ("cone", "sweep", "sweep_chunk", "devices", "resume", "seeds", "preset", "cg_iterations")
 _mean_action, _log_prob = jax.jit(mean_action), jax.jit(log_prob)
 
 
@@ -220,13 +221,14 @@ def main(argv: list[str] | None = None) -> int:
         if given:
             raise UsageError(f"not taken here: --{given[0].replace('_', '-')} (see --help)")
         args.preset = "paper"  # 200 trajectories unless --num-envs, DAPG's iteration count unless --iterations
-        args.method = args.method or "dapg"
+        args.method = args.method or ("npg" if args.fixed_reward is not None else "dapg")  # run.py's default too
         options = run_cli.resolve_options(args, None, "gpu")
         if args.init_policy is not None and not args.init_policy.is_file():
             raise UsageError(f"--init-policy {args.init_policy}: no such file")
         if args.workers < 1:
             raise UsageError(f"--workers must be at least 1, got {args.workers}")
         demo_set = run_cli.load_demo_set(options)
+        fixed_reward = run_cli.load_fixed_reward(options)
         try:
             initial_policy = None if args.init_policy is None else load_policy_npz(args.init_policy)
         except (ValueError, KeyError, OSError) as error:
@@ -246,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     config = run_cli.train_config_of(options)
     env = run_cli.make_env(options.task)
     raw_demos = None if demo_set is None else train.demos_for_training(demo_set, env.episode_length)
-    init_fn, _ = train.make_train(config, env, raw_demos)
+    init_fn, _ = train.make_train(config, env, raw_demos, fixed_reward=fixed_reward)
     demos = train.check_demos(config, env, raw_demos)
     state = jax.jit(init_fn)(jax.random.PRNGKey(config.seed))
     if initial_policy is not None:
@@ -257,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     init_policy = None if args.init_policy is None else str(args.init_policy.absolute())
     runlog.write_config(run_dir, ReferenceRunConfig(options, config, ReferenceSettings(
         args.model, args.workers, init_policy, git_commit())))
-    reward_stage = train.learned_reward_stage(config, demos) if config.is_irl else train.engineered_reward_stage
+    reward_stage = train.resolve_reward_stage(config, env, demos, fixed_reward)
     learn = jax.jit(lambda s, trajectory, evaluation, keys: train.learn_stage(
         config, reward_stage, demos, s, trajectory, evaluation, keys))
     (run_dir.path / "policies").mkdir(exist_ok=True)
@@ -298,6 +300,11 @@ def main(argv: list[str] | None = None) -> int:
                     break
     finally:
         pool.close()
+    if config.is_irl:  # the learned reward, for reward_landscape.py and --fixed-reward (paper Fig. 3, Table I)
+        export.write_export(run_dir.path / "export", state.policy, train.fixed_reward_from_irl_state(config, state),
+                            task=options.task, method=options.method, episode_length=env.episode_length,
+                            source={"run_dir": str(run_dir.path), "iteration": done, "simulator": "CPU MuJoCo",
+                                    "model": args.model})
     keys = (["success_rate", "return_original"] + (["eval_success_rate"] if evaluation_episodes else [])
             + (["return_learned", "discriminator_loss"] if config.is_irl else []))
     runlog.plot_curves(run_dir.metrics_jsonl, run_dir.plots_dir / "curves.png", keys,

@@ -407,13 +407,39 @@ def irl_reward_stage(
     return state.replace(irl=irl), rewards, metrics
 
 
-def learned_reward_stage(config: TrainConfig, demos: Mapping[str, jax.Array]) -> RewardStage:
-    """The reward stage of the IRL methods: ``irl_reward_stage`` against the demos' expert transitions.
+def resolve_reward_stage(
+    config: TrainConfig,
+    env: Env,
+    demos: Mapping[str, jax.Array] | None,
+    fixed_reward: FixedReward | None = None,
+    reward_stage: RewardStage = engineered_reward_stage,
+) -> RewardStage:
+    """The reward stage a run's policy optimises: ``irl_reward_stage`` against the demos' expert transitions for
+    the IRL methods, ``fixed_reward_stage`` for a frozen learned reward, else ``reward_stage`` (default the env's
+    engineered reward). ``make_train`` and ``learn_stage``'s other callers (``experiments/reference_dapg.py``)
+    take it from here.
 
-    ``demos``: ``check_demos``' dict (its ``padded_*`` arrays). ``make_train`` and ``learn_stage``'s other callers
-    (``experiments/reference_dapg.py``) take it from here.
+    Args:
+      demos: ``check_demos``' dict (its ``padded_*`` arrays for the IRL methods).
+      fixed_reward, reward_stage: as ``make_train``'s (NPG/DAPG only, one of them at most).
+
+    Raises:
+      ValueError: an IRL method with a fixed reward or reward stage, both given, or a fixed reward whose
+        feature indices are not all observation dims of ``env``.
     """
-    return functools.partial(irl_reward_stage, config, expert_transitions(demos))
+    if config.is_irl:
+        if fixed_reward is not None or reward_stage is not engineered_reward_stage:
+            raise ValueError(f"method {config.method!r} learns its reward: fixed_reward / reward_stage are for "
+                             "npg/dapg")
+        return functools.partial(irl_reward_stage, config, expert_transitions(demos))
+    if fixed_reward is None:
+        return reward_stage
+    if reward_stage is not engineered_reward_stage:
+        raise ValueError("give either fixed_reward or reward_stage, not both")
+    indices = fixed_reward.reward_feature_indices
+    if not indices or max(indices) >= env.observation_size:
+        raise ValueError(f"fixed reward sees obs dims {indices}, not all in a {env.observation_size}-dim obs")
+    return functools.partial(fixed_reward_stage, fixed_reward)
 
 
 def advantage_stage(
@@ -594,20 +620,11 @@ def make_train(
     ``init_fn``'s ``hyperparams`` None means ``IRLHyperparams.from_config(config.irl)``.
     """
     demos = check_demos(config, env, demos)
-    if config.is_irl and (fixed_reward is not None or reward_stage is not engineered_reward_stage):
-        raise ValueError(f"method {config.method!r} learns its reward: fixed_reward / reward_stage are for npg/dapg")
-    if fixed_reward is not None:
-        if reward_stage is not engineered_reward_stage:
-            raise ValueError("give either fixed_reward or reward_stage, not both")
-        indices = fixed_reward.reward_feature_indices
-        if not indices or max(indices) >= env.observation_size:
-            raise ValueError(f"fixed reward sees obs dims {indices}, not all in a {env.observation_size}-dim obs")
-        reward_stage = functools.partial(fixed_reward_stage, fixed_reward)
+    reward_stage = resolve_reward_stage(config, env, demos, fixed_reward, reward_stage)
     spec = expert_steps = None
     if config.is_irl:
         spec = make_discriminator(config.irl, env.observation_size, env.task_feature_indices)
         expert_steps = demo_steps(demos["padded_observations"], demos["padded_actions"], demos["padded_mask"])
-        reward_stage = learned_reward_stage(config, demos)
 
     def init_fn(key: jax.Array, hyperparams: IRLHyperparams | None = None) -> TrainState:
         policy_key, value_key, bc_key, irl_key, state_key = jax.random.split(key, 5)
