@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from mjx_irl.evaluate import evaluate_reference
+from mjx_irl.export import load_export
 from mjx_irl.rl.policy import load_policy_npz, log_prob, mean_action
 from mjx_irl.rl.rollout import success_min_steps
 from child_process import metrics_rows, wait_until
@@ -140,6 +141,20 @@ def test_an_irl_method_fits_its_discriminator_on_the_reference_episodes(tmp_path
     assert rows[1]["reward_norm_mean"] != 0 and rows[1]["reward_norm_std"] != 1
     config = json.loads((out / "config.json").read_text())
     assert config["options"]["method"] == "ours" and config["train"]["irl"]["reward_norm_step"] == 0.1
+    # the learned reward as exported after the last iteration: what --fixed-reward trains on (npg by default)
+    _, fixed_reward, spec = load_export(out / "export")
+    assert spec["method"] == "ours" and spec["source"]["iteration"] == 2
+    np.testing.assert_allclose(float(fixed_reward.reward_normalizer.mean), rows[1]["reward_norm_mean"], rtol=1e-6)
+    frozen = tmp_path / "frozen"
+    command = [sys.executable, str(EXPERIMENTS / "reference_dapg.py"), "--task", "door", "--fixed-reward",
+               str(out / "export"), "--num-envs", "2", "--eval-episodes", "0", "--iterations", "1",
+               "--workers", "1", "--model", "reference", "--out", str(frozen)]
+    done = subprocess.run(command, capture_output=True, text=True, cwd=EXPERIMENTS, timeout=900)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert json.loads((frozen / "config.json").read_text())["options"]["method"] == "npg"
+    row = json.loads((frozen / "metrics.jsonl").read_text())
+    assert row["reward_norm_mean"] == pytest.approx(rows[1]["reward_norm_mean"], rel=1e-6)  # the frozen normaliser
+    assert row["discriminator_fitted"] == 0 and not (frozen / "export").exists()
 
 
 def test_ctrl_c_stops_after_the_iteration_in_progress_and_saves_its_policy(tmp_path):
