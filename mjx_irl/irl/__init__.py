@@ -24,6 +24,7 @@ from mjx_irl.irl.fit import FitMetrics, fit_discriminator, make_discriminator_op
 from mjx_irl.irl.masks import reward_feature_indices, select_reward_features
 from mjx_irl.irl.noise import (
     NoiseBuffer,
+    copy_policy_path_actions,
     fit_noise_gaussian,
     init_noise_buffer,
     max_noise_samples,

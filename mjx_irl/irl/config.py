@@ -25,6 +25,7 @@ from flax import struct
 Method = Literal["ours", "ours-no-noise", "airl", "gail"]
 RewardForm = Literal["state_only", "state_action"]
 NoiseVariant = Literal["policy_history", "expert_and_policy"]
+NoiseActions = Literal["policy_path", "gaussian"]
 
 METHODS: tuple[str, ...] = ("ours", "ours-no-noise", "airl", "gail")
 
@@ -52,6 +53,11 @@ class IRLConfig:
     noise_variant: NoiseVariant = "policy_history"  # [Orbik code] noise_samples_generator.py (see noise.py)
     noise_history_iterations: int = 10  # [Orbik code] noise_samples_generator.py keeps values[-10:]
     noise_std_coefficient: float = 1.0  # [Orbik code] helper_functions: std_dev_coefficient = 1
+    # The noise samples' actions and log pi: "policy_path" copies one policy path's actions and its log pi(a_t|s_t)
+    # into each noise trajectory; "gaussian" draws them from the Gaussian of the policy's actions, log pi at the
+    # noise state (this project's first form: ~10 nats below the policy's own, which the discriminator then
+    # offsets by lowering f around the policy's states; RESULTS.md, IRL on CPU MuJoCo).
+    noise_actions: NoiseActions = "policy_path"  # [Orbik code] noise_samples_generator.py (see noise.py)
     # beta of [Orbik] Eq. 7; 0 = off. The released "our method" runs (README Fig. 5) leave it at 0;
     # Table 2 sweeps it (README example 0.001).
     reward_norm_step: float = 0.0  # [Orbik code] IRL.yaml normalization_lr: 0
@@ -77,6 +83,8 @@ class IRLConfig:
             raise ValueError(f"unknown reward_form {self.reward_form!r}")
         if self.noise_variant not in ("policy_history", "expert_and_policy"):
             raise ValueError(f"unknown noise_variant {self.noise_variant!r}")
+        if self.noise_actions not in ("policy_path", "gaussian"):
+            raise ValueError(f"unknown noise_actions {self.noise_actions!r}")
         if not 0.0 <= self.noise_sample_ratio <= self.max_noise_sample_ratio < 1.0:
             raise ValueError("need 0 <= noise_sample_ratio <= max_noise_sample_ratio < 1")
         if self.method in ("ours-no-noise", "airl", "gail") and self.noise_sample_ratio != 0.0:

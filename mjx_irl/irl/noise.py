@@ -22,13 +22,19 @@ Two variants of which samples the Gaussian is fitted to (``IRLConfig.noise_varia
       formula) gives exactly the mean and std over all trajectories of those fits.
   (b) ``"expert_and_policy"`` (the paper's wording: fitted on expert and policy samples): the same pool plus
       the expert trajectories' per-time-step moments (their first T steps), fixed at init.
-Differences from the authors' code: they draw 20 % of the number of policy trajectories (n_noise = 0.2
-n_policy, not omega / (1 - omega) n_policy), copy a policy path's actions and action distribution into
-each noise trajectory, and zero-pad the last s'. Here the actions are drawn from the Gaussian fitted to
-the policy's actions and log pi(a|s) is evaluated at the noise state by the caller's ``log_prob_fn``.
+The actions (``IRLConfig.noise_actions``): the authors copy a policy path's actions and action distribution
+into each noise trajectory (``"policy_path"``, the default, ``copy_policy_path_actions``): noise trajectory k
+(samples i with i // T = k) takes the actions a_t of one policy path of this fit, drawn uniformly, and their
+log pi(a_t | s_t) at that path's own states, so the AIRL logit f - log pi of a noise sample differs from a
+policy sample's only through f. ``"gaussian"`` draws a ~ N(action slot t_i) and evaluates log pi(a|s) at the
+noise state (``log_prob_fn``); those log-probs are lower than the policy's own (by ~10 nats on average for
+hammer's 26 action dims, RESULTS.md), which raises the noise samples' logits, and on hammer the
+discriminator's answer, lowering f around the policy's states, led the policy away from the task.
+Other differences from the authors' code: they draw 20 % of the number of policy trajectories (n_noise =
+0.2 n_policy, not omega / (1 - omega) n_policy) and zero-pad the last s'.
 
 Use: once per discriminator fit, ``update_noise_buffer`` with that fit's policy trajectories, then
-``sample_noise_transitions``.
+``sample_noise_transitions`` (and ``copy_policy_path_actions`` for the default actions).
 """
 
 from __future__ import annotations
@@ -249,3 +255,22 @@ def sample_noise_transitions(
     valid = (index < num_noise_samples(noise_sample_ratio, num_policy_samples, max_samples)) & has_data
     log_prob = jnp.zeros((max_samples,), jnp.float32) if log_prob_fn is None else log_prob_fn(obs, action)
     return Transitions(obs=obs, action=action, next_obs=next_obs, log_prob=log_prob, weight=valid.astype(jnp.float32))
+
+
+def copy_policy_path_actions(
+    key: jax.Array, noise: Transitions, policy_action: jax.Array, policy_log_prob: jax.Array
+) -> Transitions:
+    """The authors' noise actions: noise trajectory k (the samples i with i // T = k, which hold time steps
+    t_i = i mod T) copies the actions of policy path j_k ~ U{0..N-1} and their log pi(a_t | s_t).
+
+    Args:
+      noise: ``sample_noise_transitions``' samples (their obs, next_obs and weight are kept).
+      policy_action: (T, N, act) this fit's policy actions; policy_log_prob: (T, N) their log pi at the
+        path's own states (the policy that the discriminator's logit uses).
+    """
+    horizon, num_paths = policy_log_prob.shape
+    index = jnp.arange(noise.weight.shape[0])
+    step = index % horizon
+    paths = jax.random.randint(key, (-(-noise.weight.shape[0] // horizon),), 0, num_paths)
+    path = paths[index // horizon]
+    return noise.replace(action=policy_action[step, path], log_prob=policy_log_prob[step, path])

@@ -31,6 +31,7 @@ from mjx_irl.irl.discriminator import (
 from mjx_irl.irl.fit import FitMetrics, fit_discriminator, make_discriminator_optimizer
 from mjx_irl.irl.noise import (
     NoiseBuffer,
+    copy_policy_path_actions,
     init_noise_buffer,
     max_noise_samples,
     sample_noise_transitions,
@@ -123,10 +124,16 @@ def update_irl(
     noise_count = jnp.zeros((), jnp.float32)
     if config.uses_noise_samples:
         buffer = update_noise_buffer(buffer, policy_obs, policy_action, policy_next_obs)
+        copies_paths = config.noise_actions == "policy_path"
+        if copies_paths:  # a key of its own; the fit's and the "gaussian" draws stay as they were
+            noise_key, path_key = jax.random.split(noise_key)
         noise = sample_noise_transitions(
             noise_key, buffer, hyperparams.noise_sample_ratio, num_policy, max_noise_samples(config, num_policy),
-            config.noise_std_coefficient, log_prob_fn,
+            config.noise_std_coefficient, None if copies_paths else log_prob_fn,
         )
+        if copies_paths:
+            noise = copy_policy_path_actions(path_key, noise, policy_action,
+                                             policy.log_prob.reshape(policy_action.shape[:2]))
         noise_count = jnp.sum(noise.weight)
 
     params, optimizer_state, fit_metrics = fit_discriminator(
