@@ -7,6 +7,7 @@ import numpy as np
 
 from mjx_irl.irl.config import IRLConfig
 from mjx_irl.irl.noise import (
+    copy_policy_path_actions,
     fit_noise_gaussian,
     init_noise_buffer,
     max_noise_samples,
@@ -108,6 +109,33 @@ def test_drawn_noise_matches_the_fit_within_five_standard_errors():
     for t in range(T):
         corr = np.corrcoef(obs[step == t], next_obs[step == t])[0, 1]
         assert abs(corr) < 5 / np.sqrt(max_samples // T)
+
+
+def test_policy_path_actions_copy_one_path_per_noise_trajectory():
+    """The authors' noise actions: noise sample i (time step i mod T of noise trajectory i // T) carries the
+    action and log pi of one policy path at that step, the same path for a whole noise trajectory, the paths
+    drawn uniformly; the states drawn from the Gaussian are left as they were."""
+    config = IRLConfig()
+    buffer = record(init_noise_buffer(config, T, OBS_SIZE, ACTION_SIZE), 0)
+    num_policy = 8000
+    noise = sample_noise_transitions(jax.random.PRNGKey(0), buffer, 0.2, num_policy, num_policy)
+    _, actions = iteration_data(0)
+    policy_action = time_major(actions)  # (T, NUM_TRAJ, act)
+    policy_log_prob = jnp.asarray(np.random.default_rng(7).standard_normal((T, NUM_TRAJ)), jnp.float32)
+    copied = jax.jit(copy_policy_path_actions)(jax.random.PRNGKey(1), noise, policy_action, policy_log_prob)
+    np.testing.assert_array_equal(copied.obs, noise.obs)
+    np.testing.assert_array_equal(copied.next_obs, noise.next_obs)
+    np.testing.assert_array_equal(copied.weight, noise.weight)
+    action, log_prob = np.asarray(copied.action), np.asarray(copied.log_prob)
+    paths = []
+    for k in range(num_policy // T):  # a plain loop over the noise trajectories
+        rows = slice(k * T, (k + 1) * T)
+        matches = [j for j in range(NUM_TRAJ) if np.array_equal(action[rows], actions[j])]
+        assert len(matches) == 1, f"noise trajectory {k} is not one policy path's actions"
+        np.testing.assert_array_equal(log_prob[rows], np.asarray(policy_log_prob)[:, matches[0]])
+        paths.append(matches[0])
+    counts = np.bincount(paths, minlength=NUM_TRAJ)  # 2000 draws of U{0..4}: 400 each, sd 17.9
+    assert np.all(np.abs(counts - 400) < 5 * np.sqrt(2000 * 0.2 * 0.8))
 
 
 def test_noise_count_follows_traced_omega_and_needs_data():
