@@ -55,8 +55,8 @@ class IRLConfig:
     noise_std_coefficient: float = 1.0  # [Orbik code] helper_functions: std_dev_coefficient = 1
     # The noise samples' actions and log pi: "policy_path" copies one policy path's actions and its log pi(a_t|s_t)
     # into each noise trajectory; "gaussian" draws them from the Gaussian of the policy's actions, log pi at the
-    # noise state (this project's first form: ~10 nats below the policy's own, which the discriminator then
-    # offsets by lowering f around the policy's states; RESULTS.md, IRL on CPU MuJoCo).
+    # noise state (this project's first form; those log-probs sit ~10 nats below the policy's own on hammer,
+    # which makes the noise samples look expert to AIRL's logit f - log pi: RESULTS.md, IRL on CPU MuJoCo).
     noise_actions: NoiseActions = "policy_path"  # [Orbik code] noise_samples_generator.py (see noise.py)
     # beta of [Orbik] Eq. 7; 0 = off. The released "our method" runs (README Fig. 5) leave it at 0;
     # Table 2 sweeps it (README example 0.001).

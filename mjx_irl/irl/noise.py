@@ -28,8 +28,9 @@ into each noise trajectory (``"policy_path"``, the default, ``copy_policy_path_a
 log pi(a_t | s_t) at that path's own states, so the AIRL logit f - log pi of a noise sample differs from a
 policy sample's only through f. ``"gaussian"`` draws a ~ N(action slot t_i) and evaluates log pi(a|s) at the
 noise state (``log_prob_fn``); those log-probs are lower than the policy's own (by ~10 nats on average for
-hammer's 26 action dims, RESULTS.md), which raises the noise samples' logits, and on hammer the
-discriminator's answer, lowering f around the policy's states, led the policy away from the task.
+hammer's 26 action dims), which raises the noise samples' logits: in iterations 1-13 of two hammer runs the
+discriminator counted 53-98 % of them as expert, against 26-57 % from iteration 5 on with copied actions
+(RESULTS.md, IRL on CPU MuJoCo; those runs' collapse came from the reward-input mask, with either form).
 Other differences from the authors' code: they draw 20 % of the number of policy trajectories (n_noise =
 0.2 n_policy, not omega / (1 - omega) n_policy) and zero-pad the last s'.
 
