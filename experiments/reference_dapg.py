@@ -7,9 +7,9 @@
 Each iteration rolls out ``--num-envs`` sampled and ``--eval-episodes`` mean-action episodes in the
 Gymnasium-Robotics env (``mjx_irl.envs.reference``: its reset, observation, dense v0 reward and success flag),
 stepped in lockstep by ``--workers`` processes, and hands them to ``train.learn_stage``: the same reward stage
-(the engineered reward for NPG / DAPG; for the IRL methods the discriminator fit, noise samples and reward
-normalisation of ``train.resolve_reward_stage``; a frozen one with ``--fixed-reward``), GAE, value fit and NPG / DAPG step, jitted, as
-``python -m mjx_irl.run``. Nothing of the update is re-implemented here.
+(``train.resolve_reward_stage``: the engineered reward for NPG / DAPG, a frozen one with ``--fixed-reward``, for
+the IRL methods the discriminator fit, noise samples and reward normalisation), GAE, value fit and NPG / DAPG
+step, jitted, as ``python -m mjx_irl.run``. Nothing of the update is re-implemented here.
 
 Why: on this machine's 2 CPU cores MJX steps pen at about 140 env steps/s, CPU MuJoCo at about 2,300 per core
 (RESULTS.md), so an iteration of the paper's 200 pen trajectories takes seconds instead of minutes. It makes
@@ -20,9 +20,10 @@ Flags: the training flags of ``python -m mjx_irl.run`` (``--task``, ``--method``
 ours, ours-no-noise, airl, gail too), ``--beta``, ``--omega``, ``--mask``, ``--demos``, ``--demo-weight``,
 ``--demo-weight-decay``, ``--bc-epochs``, ``--exploration-std``, ``--min-log-std``, ``--cg-start``,
 ``--npg-step-size``, ``--seed``, ``--iterations``, ``--num-envs``, ``--eval-episodes``, ``--checkpoint-every``,
-``--fixed-reward`` (default method then npg), ``--out``, ``--overwrite``; the rest are refused), plus ``--init-policy NPZ`` (start from this
-policy instead of behaviour cloning; ``--exploration-std`` then sets its std), ``--model`` (the model CPU MuJoCo
-simulates: ``experiments/planner_fidelity.MODELS``; ``ours`` is our MJX-edited model) and ``--workers``.
+``--fixed-reward`` (default method then npg), ``--out``, ``--overwrite``; the rest are refused), plus
+``--init-policy NPZ`` (start from this policy instead of behaviour cloning; ``--exploration-std`` then sets its
+std), ``--model`` (the model CPU MuJoCo simulates: ``experiments/planner_fidelity.MODELS``; ``ours`` is our
+MJX-edited model) and ``--workers``.
 
 Writes into ``--out``: ``config.json`` (run.py's layout plus a ``reference`` entry, so
 ``experiments/compare_runs.py`` reads it), ``metrics.jsonl`` / ``.csv`` (run.py's metric names),
@@ -202,8 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.prog = "python experiments/reference_dapg.py"
     parser.description = __doc__.split("\n\n")[0]
     parser.epilog = ("Exit status: 0 done, 2 bad input (nothing written), 130 interrupted (Ctrl-C or SIGTERM: after "
-                     "the iteration in progress, whose policy is saved; --init-policy continues from it, for an IRL method "
-                     "with a new discriminator).")
+                     "the iteration in progress, whose policy is saved; --init-policy continues from it, for an IRL "
+                     "method with a new discriminator).")
     parser.add_argument("--init-policy", type=Path, metavar="NPZ",
                         help="start from this policy (DAPG-expert npz layout) instead of behaviour cloning")
     parser.add_argument("--model", choices=MODELS, default="ours",
