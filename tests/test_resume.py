@@ -166,6 +166,7 @@ def sweep(tmp_path_factory, demos):
 def test_sweep_members_equal_separate_runs_and_the_table_summarises_seeds(tmp_path, demos, sweep, capsys):
     config = json.loads((sweep / "config.json").read_text())
     assert config["chunk_size"] == 3 and len(config["members"]) == 4
+    npg_step_size = config["train"]["npg"]["normalized_step_size"]
     rows = runlog.read_metrics(sweep / "metrics.jsonl")
     assert [(r["iteration"], r["config"], r["seed"]) for r in rows] == [
         (i, f"beta={beta!r}", seed) for i in range(SWEEP_ITERATIONS) for beta in BETAS for seed in SEEDS]
@@ -193,6 +194,16 @@ def test_sweep_members_equal_separate_runs_and_the_table_summarises_seeds(tmp_pa
                 rtol, atol = (1e-5, 1e-6) if single["iteration"] == 0 else (2e-2, 1e-2)
                 for name in COMPARED:
                     one_sample = 1.01 / 392 if name.startswith("discriminator_accuracy") else 0.0
+                    # The KL of a later iteration's own NPG step is the one figure that comes out of that step's
+                    # CG (10 iterations, unconverged on this rank-deficient Fisher), and it is chaotic in its
+                    # inputs: measured (2026-12-21, CPU, beta 0 seed 1, iteration 1) a 4e-6 relative difference
+                    # in the discriminator loss gave CG residuals 0.053 vs 0.0074 and KLs 0.0545 vs 0.0414
+                    # (24 %). Both steps are still NPG steps of about the normalised size, which is what this
+                    # bound checks; the policy that a step produces is compared tightly at the next iteration.
+                    if name == "policy_kl" and single["iteration"] > 0:
+                        assert 0.2 * npg_step_size < member[name] < 2 * npg_step_size, member[name]
+                        np.testing.assert_allclose(member[name], single[name], rtol=0.5, err_msg=name)
+                        continue
                     np.testing.assert_allclose(member[name], single[name], rtol=rtol, atol=max(atol, one_sample),
                                                err_msg=name)
 
