@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjx_irl.envs import door, hammer, pen, relocate
 from mjx_irl.irl.config import IRLConfig
 from mjx_irl.irl.discriminator import (
     Transitions,
@@ -96,3 +97,16 @@ def test_mask_off_feeds_the_full_observation():
     masked_params = init_discriminator_params(masked_spec, jax.random.PRNGKey(1), ACTION_SIZE)
     assert masked_params["reward"]["params"]["fc0"]["kernel"].shape == (len(TASK_FEATURES), 64)
     assert params["reward"]["params"]["fc0"]["kernel"].shape == (OBS_SIZE, 64)
+
+
+# The authors' code (github.com/Jendker/inverse_rl_dexterous_hand, training/helper_functions.py parse_task) sets
+# each task's reward input as visible_indices = slice(-n, None) of the v0 observation, which ours reproduces.
+AUTHORS_VISIBLE_TRAILING_DIMS = {"hammer": 19, "door": 12, "pen": 21, "relocate": 9}
+
+
+@pytest.mark.parametrize("task", sorted(AUTHORS_VISIBLE_TRAILING_DIMS))
+def test_task_features_are_the_authors_visible_indices(task):
+    env_class = {"hammer": hammer.HammerEnv, "door": door.DoorEnv, "pen": pen.PenEnv,
+                 "relocate": relocate.RelocateEnv}[task]
+    authors = np.arange(env_class.observation_size)[slice(-AUTHORS_VISIBLE_TRAILING_DIMS[task], None)]
+    assert env_class.task_feature_indices == tuple(int(i) for i in authors)

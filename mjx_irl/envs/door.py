@@ -21,7 +21,7 @@ class DoorEnv(hand.AdroitHandEnv):
     episode_length = 200  # DAPG door-v0 horizon
     observation_size = 39
     # Reward-model features (paper: latch, hinge, palm, handle): latch (27), hinge (28), palm (29-31),
-    # handle (32-34), palm - handle (35-37), door-open flag (38).
+    # handle (32-34), palm - handle (35-37), door-open flag (38): the authors' code's slice(-12, None).
     task_feature_indices = tuple(range(27, 39))
 
     def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:

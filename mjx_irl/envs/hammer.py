@@ -19,9 +19,10 @@ class HammerEnv(hand.AdroitHandEnv):
     task = "hammer"
     episode_length = 200  # DAPG hammer-v0 horizon
     observation_size = 46
-    # Reward-model features (paper: palm, nail and tool dims): nail joint (26), hammer velocity (27-32), palm (33-35),
-    # hammer position and Euler angles (36-41), nail head (42-44), nail touch (45).
-    task_feature_indices = tuple(range(26, 46))
+    # Reward-model features (paper: palm, nail and tool dims): hammer velocity (27-32), palm (33-35), hammer position
+    # and Euler angles (36-41), nail head (42-44), nail touch (45); the authors' code (training/helper_functions.py
+    # parse_task: visible_indices slice(-19, None)) leaves out the nail joint's position (26), as here.
+    task_feature_indices = tuple(range(27, 46))
     keep_sensors = ("S_nail",)
 
     def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:

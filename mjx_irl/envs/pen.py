@@ -30,7 +30,8 @@ class PenEnv(hand.AdroitHandEnv):
     episode_length = 100  # DAPG pen-v0 horizon (gymnasium-robotics v1 uses 200)
     observation_size = 45
     # Reward-model features (paper: object and target dims): pen position (24-26), velocity (27-32),
-    # orientation (33-35), target orientation (36-38), position error (39-41), orientation error (42-44).
+    # orientation (33-35), target orientation (36-38), position error (39-41), orientation error (42-44): the authors'
+    # code's slice(-21, None).
     task_feature_indices = tuple(range(24, 45))
 
     def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:

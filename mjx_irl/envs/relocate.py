@@ -20,7 +20,8 @@ class RelocateEnv(hand.AdroitHandEnv):
     task = "relocate"
     episode_length = 200  # DAPG relocate-v0 horizon
     observation_size = 39
-    # Reward-model features (paper: the palm-object, palm-target and object-target vectors).
+    # Reward-model features (paper: the palm-object, palm-target and object-target vectors): the authors' code's
+    # slice(-9, None).
     task_feature_indices = tuple(range(30, 39))
 
     def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:
