@@ -7,7 +7,8 @@ several seeds (``--seeds``) contribute one curve, the mean over their seeds with
 ddof 0). Each run is labelled ``task/method`` from its ``config.json`` (``--label`` renames them, in order); a sweep
 contributes one curve per configuration, labelled ``<label>/<configuration>``. Writes:
 
-* ``DIR/curves.png``: success rate and original-reward return against iteration, one line per run;
+* ``DIR/curves.png``: success rate and original-reward return against iteration, one line per run (and, where
+  every run logged it, the learned reward's correlation with the original return over each batch's episodes);
 * ``DIR/table.md``: per run the seeds, iterations logged, final success and original return (mean +/- std over
   seeds of each seed's last iteration), the maximum original return (mean +/- std over seeds of each seed's best
   iteration, the statistic of the paper's Table I), and the first iteration at which the mean success over
@@ -30,6 +31,7 @@ from mjx_irl.run import load_run_config
 
 KEYS = ("success_rate", "return_original")
 EVAL_KEY = "eval_success_rate"  # runs since 2026-12-17 (eighth session) log it when --eval-episodes > 0
+CORRELATION_KEY = "return_learned_original_correlation"  # IRL runs since 2026-12-21 (nineteenth session)
 
 
 def run_label(run_dir: Path) -> str:
@@ -89,9 +91,11 @@ def main(argv: list[str] | None = None) -> int:
 
     evaluated = all(any(EVAL_KEY in row for row in rows) for rows in run_rows)
     keys = (*KEYS, EVAL_KEY) if evaluated else KEYS
+    # Plotted only, as it is logged: a learned reward's agreement with the task's, per iteration.
+    correlated = all(any(CORRELATION_KEY in row for row in rows) for rows in run_rows)
     with tempfile.TemporaryDirectory() as folder:
         paths, names = relabelled_metrics(run_rows, labels, Path(folder))
-        curves = runlog.plot_sweep(paths, png, keys, title=args.title)
+        curves = runlog.plot_sweep(paths, png, (*keys, CORRELATION_KEY) if correlated else keys, title=args.title)
         final = {row["configuration"]: row for row in runlog.summary_table(paths, Path(folder) / "final.csv", keys)}
         best = {row["configuration"]: row
                 for row in runlog.summary_table(paths, Path(folder) / "best.csv", ["return_original"], score="max")}

@@ -32,7 +32,8 @@ DAPG-expert layout, ``python -m mjx_irl.evaluate`` takes them) and ``plots/curve
 continuation starts from a saved policy with ``--init-policy`` and a fresh value function. Ctrl-C or SIGTERM stops
 the run after the iteration in progress, saves that iteration's policy and draws the curves (exit 130). An IRL
 run also writes ``export/`` (``mjx_irl.export``'s layout: the last policy and learned reward) at its end or
-interruption, for ``experiments/reward_landscape.py`` and ``--fixed-reward`` (here or in run.py); a continuation
+interruption, for ``experiments/reward_landscape.py`` and ``--fixed-reward`` (here or in run.py), and with each saved
+policy ``exports/export_NNNN/`` (that policy and the reward whose fit the step to it used); a continuation
 with ``--init-policy`` starts a new discriminator. ``--fixed-reward EXPORT`` trains NPG / DAPG on that frozen
 reward, as run.py's.
 """
@@ -214,6 +215,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def write_run_export(out: Path, state, config, options, env, run_dir, done: int, model: str) -> None:
+    """``mjx_irl.export``'s layout for an IRL run's state after ``done`` iterations: its policy and learned reward."""
+    export.write_export(out, state.policy, train.fixed_reward_from_irl_state(config, state), task=options.task,
+                        method=options.method, episode_length=env.episode_length,
+                        source={"run_dir": str(run_dir.path), "iteration": done, "simulator": "CPU MuJoCo",
+                                "model": model})
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -292,8 +301,12 @@ def main(argv: list[str] | None = None) -> int:
                 policy_path = run_dir.path / "policies" / f"policy_{done:04d}.npz"
                 if done % options.checkpoint_every == 0 or done == config.iterations or interrupt.requested:
                     save_policy_npz(state.policy, policy_path)
+                    if config.is_irl:  # the reward of this iteration's fit, which the step to this policy used
+                        write_run_export(run_dir.path / "exports" / f"export_{done:04d}", state, config, options,
+                                         env, run_dir, done, args.model)
                 evaluation_text = (f" eval {metrics['eval_success_rate']:.2f}" if evaluation_episodes else "")
-                reward_text = (f"  disc loss {metrics['discriminator_loss']:.3f}" if config.is_irl else "")
+                reward_text = (f"  disc loss {metrics['discriminator_loss']:.3f}  learned-original r "
+                               f"{metrics['return_learned_original_correlation']:+.2f}" if config.is_irl else "")
                 print(f"iteration {iteration:4d}  success {metrics['success_rate']:.2f}{evaluation_text}  return "
                       f"{metrics['return_original']:9.1f}{reward_text}  kl {metrics['policy_kl']:.4f}  "
                       f"{seconds:5.1f} s", flush=True)
@@ -302,12 +315,10 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         pool.close()
     if config.is_irl:  # the learned reward, for reward_landscape.py and --fixed-reward (paper Fig. 3, Table I)
-        export.write_export(run_dir.path / "export", state.policy, train.fixed_reward_from_irl_state(config, state),
-                            task=options.task, method=options.method, episode_length=env.episode_length,
-                            source={"run_dir": str(run_dir.path), "iteration": done, "simulator": "CPU MuJoCo",
-                                    "model": args.model})
+        write_run_export(run_dir.path / "export", state, config, options, env, run_dir, done, args.model)
     keys = (["success_rate", "return_original"] + (["eval_success_rate"] if evaluation_episodes else [])
-            + (["return_learned", "discriminator_loss"] if config.is_irl else []))
+            + (["return_learned", "return_learned_original_correlation", "discriminator_loss"] if config.is_irl
+               else []))
     runlog.plot_curves(run_dir.metrics_jsonl, run_dir.plots_dir / "curves.png", keys,
                        title=f"{options.task} {options.method}, CPU MuJoCo ({args.model} model)")
     print(f"written: {run_dir.path}")

@@ -82,6 +82,7 @@ PLOT_KEYS = (
     RETURN_KEY,
     EVAL_RETURN_KEY,
     "return_learned",
+    "return_learned_original_correlation",
     "discriminator_loss",
     "discriminator_accuracy_expert",
     "discriminator_accuracy_policy",

@@ -510,17 +510,32 @@ def policy_stage(
     return policy, {**metrics, "policy_log_std_mean": jnp.mean(policy.trainable["log_std"])}
 
 
+def return_correlation(returns_a: jax.Array, returns_b: jax.Array) -> jax.Array:
+    """Pearson correlation over a batch of episodes, cov(a, b) / (std(a) std(b)); 0 where either is constant.
+
+    returns_a, returns_b: (N,) -> ().
+    """
+    centred_a, centred_b = returns_a - jnp.mean(returns_a), returns_b - jnp.mean(returns_b)
+    norm = jnp.sqrt(jnp.sum(centred_a**2) * jnp.sum(centred_b**2))
+    return jnp.where(norm > 0.0, jnp.sum(centred_a * centred_b) / jnp.where(norm > 0.0, norm, 1.0), 0.0)
+
+
 def rollout_metrics(config: TrainConfig, trajectory: Trajectory, rewards: jax.Array) -> dict[str, jax.Array]:
     """Success rate (mj_envs criterion) and mean episode returns of the env reward (``return_original``,
     the paper's table quantity) and of the reward optimised (``return_learned``; the env reward for
-    NPG/DAPG). ``return_env_*`` / ``return_optimised_mean`` are the older names of the same numbers."""
+    NPG/DAPG). ``return_env_*`` / ``return_optimised_mean`` are the older names of the same numbers.
+    ``return_learned_original_correlation``: how well the reward optimised ranks this batch's episodes as the
+    task's own reward does (1 for NPG/DAPG); a learned reward that the policy follows away from the task shows
+    here before the success rate falls."""
     env_returns = jnp.sum(trajectory.rewards, axis=0)
-    optimised_return = jnp.mean(jnp.sum(rewards, axis=0))
+    optimised_returns = jnp.sum(rewards, axis=0)
+    optimised_return = jnp.mean(optimised_returns)
     return {
         "success_rate": success_rate(trajectory.goal_achieved, success_min_steps(config.task)),
         "return_original": jnp.mean(env_returns),
         "return_original_std": jnp.std(env_returns),
         "return_learned": optimised_return,
+        "return_learned_original_correlation": return_correlation(optimised_returns, env_returns),
         "return_env_mean": jnp.mean(env_returns),
         "return_env_std": jnp.std(env_returns),
         "return_optimised_mean": optimised_return,

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -124,7 +125,7 @@ def test_an_irl_method_fits_its_discriminator_on_the_reference_episodes(tmp_path
     command = [sys.executable, str(EXPERIMENTS / "reference_dapg.py"), "--task", "door", "--method", "ours",
                "--beta", "0.1", "--demos", str(DOOR_EXPERT.parents[2] / "demos" / "dapg_human" / "door.npz"),
                "--bc-epochs", "1", "--num-envs", "3", "--eval-episodes", "0", "--iterations", "2",
-               "--checkpoint-every", "2", "--workers", "1", "--model", "reference", "--out", str(out)]
+               "--checkpoint-every", "1", "--workers", "1", "--model", "reference", "--out", str(out)]
     done = subprocess.run(command, capture_output=True, text=True, cwd=EXPERIMENTS, timeout=900)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "disc loss" in done.stdout
@@ -136,6 +137,7 @@ def test_an_irl_method_fits_its_discriminator_on_the_reference_episodes(tmp_path
         for kind in ("expert", "policy", "noise"):
             assert 0 <= row[f"discriminator_accuracy_{kind}"] <= 1
         assert row["return_learned"] != row["return_original"]
+        assert -1 <= row["return_learned_original_correlation"] <= 1
     assert rows[1]["discriminator_fits"] == 2
     # beta 0.1 moved the normaliser off its start (mean 0, std 1) after the first fit
     assert rows[1]["reward_norm_mean"] != 0 and rows[1]["reward_norm_std"] != 1
@@ -145,6 +147,14 @@ def test_an_irl_method_fits_its_discriminator_on_the_reference_episodes(tmp_path
     _, fixed_reward, spec = load_export(out / "export")
     assert spec["method"] == "ours" and spec["source"]["iteration"] == 2
     np.testing.assert_allclose(float(fixed_reward.reward_normalizer.mean), rows[1]["reward_norm_mean"], rtol=1e-6)
+    # and with each saved policy (--checkpoint-every 1): that iteration's reward; the last one is the final export's
+    exports = [load_export(out / "exports" / f"export_000{i}") for i in (1, 2)]
+    for row, (_, reward, saved) in zip(rows, exports):
+        assert saved["source"]["iteration"] == row["iteration"] + 1
+        np.testing.assert_allclose(float(reward.reward_normalizer.mean), row["reward_norm_mean"], rtol=1e-6)
+    jax.tree.map(np.testing.assert_array_equal, exports[1][1].discriminator_params, fixed_reward.discriminator_params)
+    first_fit, last_fit = (jax.tree.leaves(reward.discriminator_params) for reward in (exports[0][1], fixed_reward))
+    assert any(not np.array_equal(a, b) for a, b in zip(first_fit, last_fit))  # the second fit moved the weights
     frozen = tmp_path / "frozen"
     command = [sys.executable, str(EXPERIMENTS / "reference_dapg.py"), "--task", "door", "--fixed-reward",
                str(out / "export"), "--num-envs", "2", "--eval-episodes", "0", "--iterations", "1",

@@ -52,7 +52,8 @@ RAMP = dict(min_policy_updates=1, max_policy_updates=2, policy_update_ramp_itera
 FREEZE_AT = 5
 NPG_DIAGNOSTICS = ("step_size", "npg_g_finv_g", "mean_kl", "policy_kl", "surrogate_improvement",
                    "policy_log_std_mean")
-ENV_RETURN_METRICS = ("return_original", "return_original_std", "return_env_mean", "return_env_std")
+ENV_RETURN_METRICS = ("return_original", "return_original_std", "return_env_mean", "return_env_std",
+                      "return_learned_original_correlation")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -9,7 +9,7 @@ from mjx_irl.envs.point_mass import PointMass
 from mjx_irl.rl.npg import DAPGConfig
 from mjx_irl.rl.policy import PolicyConfig, init_policy
 from mjx_irl.rl.rollout import rollout
-from mjx_irl.train import TrainConfig, make_train, train
+from mjx_irl.train import TrainConfig, make_train, return_correlation, train
 
 ENV = PointMass()
 NUM_TRAJECTORIES = 32
@@ -102,6 +102,8 @@ def test_dapg_train_loop_warm_starts_and_decays_the_demo_weight(demos):
 
     final, history = train(config, ENV, demos, initial_state=warm)
     np.testing.assert_allclose(history["demo_weight"], 0.1 * 0.9 ** np.arange(3), rtol=1e-6)
+    # DAPG optimises the env reward itself: its returns rank the episodes exactly as the original returns do.
+    np.testing.assert_allclose(history["return_learned_original_correlation"], 1.0, atol=1e-5)
     assert all(values.shape == (3,) and np.all(np.isfinite(values)) for values in history.values())
     assert int(final.iteration) == 3
     # Training continued from that warm start (NPG steps leave the transforms alone).
@@ -144,3 +146,12 @@ def test_make_train_rejects_bad_inputs(demos):
     bad = {"observations": demos["observations"][:, :5], "actions": demos["actions"]}
     with pytest.raises(ValueError, match="observations"):
         make_train(dataclasses.replace(TrainConfig(), method="npg"), ENV, bad)
+
+
+def test_return_correlation_is_pearsons_r_and_zero_for_a_constant_batch():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=50)
+    b = 0.3 * a + rng.normal(size=50)
+    np.testing.assert_allclose(return_correlation(jnp.asarray(a), jnp.asarray(b)), np.corrcoef(a, b)[0, 1], rtol=1e-5)
+    np.testing.assert_allclose(return_correlation(jnp.asarray(a), jnp.asarray(-2.0 * a + 7.0)), -1.0, rtol=1e-6)
+    assert float(return_correlation(jnp.asarray(a), jnp.full(50, 3.0))) == 0.0
