@@ -12,17 +12,20 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from mjx_irl.evaluate import evaluate_reference
 from mjx_irl.export import load_export
+from mjx_irl.irl.discriminator import unnormalized_reward
 from mjx_irl.rl.policy import load_policy_npz, log_prob, mean_action
 from mjx_irl.rl.rollout import success_min_steps
 from child_process import metrics_rows, wait_until
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 DOOR_EXPERT = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dapg_policies" / "door.npz"
+DOOR_DEMOS = DOOR_EXPERT.parents[2] / "demos" / "dapg_human" / "door.npz"
 sys.path.insert(0, str(EXPERIMENTS))
 from planner_fidelity import model_factory  # noqa: E402
 from reference_dapg import ReferencePool, iteration_draws, reference_rollout  # noqa: E402
@@ -82,7 +85,7 @@ def test_envs_of_our_model_alive_at_once_keep_their_own_reset_parameters():
 def test_the_script_trains_and_writes_what_run_py_writes(tmp_path):
     out = tmp_path / "run"
     command = [sys.executable, str(EXPERIMENTS / "reference_dapg.py"), "--task", "door", "--method", "dapg",
-               "--demos", str(DOOR_EXPERT.parents[2] / "demos" / "dapg_human" / "door.npz"), "--bc-epochs", "1",
+               "--demos", str(DOOR_DEMOS), "--bc-epochs", "1",
                "--num-envs", "3", "--eval-episodes", "1", "--iterations", "2", "--checkpoint-every", "1",
                "--workers", "1", "--model", "reference", "--out", str(out)]
     done = subprocess.run(command, capture_output=True, text=True, cwd=EXPERIMENTS, timeout=900)
@@ -123,7 +126,7 @@ def test_an_irl_method_fits_its_discriminator_on_the_reference_episodes(tmp_path
     expert, policy and noise samples, and the normaliser's statistics are logged."""
     out = tmp_path / "run"
     command = [sys.executable, str(EXPERIMENTS / "reference_dapg.py"), "--task", "door", "--method", "ours",
-               "--beta", "0.1", "--demos", str(DOOR_EXPERT.parents[2] / "demos" / "dapg_human" / "door.npz"),
+               "--beta", "0.1", "--demos", str(DOOR_DEMOS),
                "--bc-epochs", "1", "--num-envs", "3", "--eval-episodes", "0", "--iterations", "2",
                "--checkpoint-every", "1", "--workers", "1", "--model", "reference", "--out", str(out)]
     done = subprocess.run(command, capture_output=True, text=True, cwd=EXPERIMENTS, timeout=900)
@@ -165,6 +168,35 @@ def test_an_irl_method_fits_its_discriminator_on_the_reference_episodes(tmp_path
     row = json.loads((frozen / "metrics.jsonl").read_text())
     assert row["reward_norm_mean"] == pytest.approx(rows[1]["reward_norm_mean"], rel=1e-6)  # the frozen normaliser
     assert row["discriminator_fitted"] == 0 and not (frozen / "export").exists()
+
+    # experiments/reward_drift.py on this run: k = 2 only (policy 0, the BC start, is not saved)
+    drift = [sys.executable, str(EXPERIMENTS / "reward_drift.py"), "--sampled-episodes", "2", "--mean-episodes", "1"]
+    done = subprocess.run(drift + [str(out)], capture_output=True, text=True, cwd=EXPERIMENTS, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    (table,) = json.loads((out / "plots" / "reward_drift.json").read_text())
+    assert table["iteration"] == 2 and (out / "plots" / "reward_drift.png").stat().st_size > 0
+    assert "| 2 |" in (out / "plots" / "reward_drift.md").read_text()
+    # g_2 of the demonstrations: every step of the demo file, read here straight from the npz
+    with np.load(DOOR_DEMOS, allow_pickle=False) as demo_file:
+        steps = [demo_file[f"traj{i}/observations"] for i in range(int(demo_file["num_trajectories"]))]
+    _, reward_2, _ = exports[1]
+    g = unnormalized_reward(reward_2.spec, reward_2.discriminator_params, jnp.asarray(np.concatenate(steps)),
+                            jnp.zeros((sum(map(len, steps)), 28)))
+    assert table["g_demos"] == pytest.approx(float(jnp.mean(g)), rel=1e-5)
+    assert table["g_sampled_before"] != table["g_sampled_after"]  # two different policies...
+    # ...from the same resets and noise: with policy 1 replaced by policy 2, "before" and "after" are the same
+    (out / "policies" / "policy_0001.npz").write_bytes((out / "policies" / "policy_0002.npz").read_bytes())
+    again = subprocess.run(drift + [str(out)], capture_output=True, text=True, cwd=EXPERIMENTS, timeout=600)
+    assert again.returncode == 2 and "--overwrite" in again.stderr and "Traceback" not in again.stderr
+    done = subprocess.run(drift + [str(out), "--overwrite"], capture_output=True, text=True, cwd=EXPERIMENTS,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    (same,) = json.loads((out / "plots" / "reward_drift.json").read_text())
+    for kind in ("sampled", "mean"):
+        assert same[f"g_{kind}_before"] == same[f"g_{kind}_after"]
+        assert same[f"success_{kind}_before"] == same[f"success_{kind}_after"]
+    not_irl = subprocess.run(drift + [str(frozen)], capture_output=True, text=True, cwd=EXPERIMENTS, timeout=600)
+    assert not_irl.returncode == 2 and "no exports/export_k" in not_irl.stderr and "Traceback" not in not_irl.stderr
 
 
 def test_ctrl_c_stops_after_the_iteration_in_progress_and_saves_its_policy(tmp_path):
