@@ -13,8 +13,12 @@ same resets with the same noise draws, on CPU MuJoCo simulating ``--model`` (def
 A step that follows its reward raises g_k from policy k-1's sampled episodes to policy k's; a reward that leads
 away from the task shows as such a rise while the success falls.
 
-Writes ``RUN_DIR/plots/reward_drift.md`` (the table), ``reward_drift.png`` (the curves) and ``reward_drift.json``
-(every figure, both policies' success rates too); refuses to replace them without ``--overwrite``.
+Which of the reward's input dims carry a step's change of g_k on the sampled episodes: each dim's value swapped
+alone from policy k's episodes into policy k-1's at the same step (``swap_attribution``).
+
+Writes ``RUN_DIR/plots/reward_drift.md`` (the table), ``reward_drift_dims.md`` (the dims), ``reward_drift.png``
+(the curves) and ``reward_drift.json`` (every figure, both policies' success rates and every dim's effect too);
+refuses to replace them without ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -51,6 +55,21 @@ def mean_reward(fixed_reward, obs: np.ndarray, actions: np.ndarray, weight: np.n
     return float(np.sum(values * weight) / np.sum(weight))
 
 
+def swap_attribution(fixed_reward, obs_before: np.ndarray, obs_after: np.ndarray,
+                     actions_before: np.ndarray) -> dict[int, float]:
+    """Per reward-input dim i: the change of mean g when only dim i of the earlier episodes' states takes the later
+    episodes' value at the same step (actions kept), i.e. how much of the step's change of g dim i carries alone;
+    key -1: all reward-input dims swapped at once (for a state-only reward the whole change). obs (T, N, obs_dim)."""
+    base = mean_reward(fixed_reward, obs_before, actions_before)
+    indices = tuple(fixed_reward.spec.reward_feature_indices)
+    effects = {}
+    for dims in [(i,) for i in indices] + [indices]:
+        swapped = obs_before.copy()
+        swapped[..., list(dims)] = obs_after[..., list(dims)]
+        effects[dims[0] if len(dims) == 1 else -1] = mean_reward(fixed_reward, swapped, actions_before) - base
+    return effects
+
+
 def saved_iterations(run_dir: Path) -> list[int]:
     """The k with exports/export_k, policies/policy_k and policies/policy_{k-1}, ascending."""
     exports = {int(p.name.split("_")[1]) for p in (run_dir / "exports").glob("export_[0-9][0-9][0-9][0-9]")}
@@ -66,6 +85,19 @@ def write_table(rows: list[dict], path: Path) -> None:
     lines += ["| " + " | ".join(f"{row[c]:.3f}" if c.startswith("success") else
                                 f"{row[c]:.2f}" if c != "iteration" else str(row[c]) for c in COLUMNS) + " |"
               for row in rows]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def write_dims_table(rows: list[dict], path: Path, shown: int = 3) -> None:
+    lines = ["Per iteration k: the change of g_k from policy k-1's sampled episodes to policy k's, and the",
+             "reward-input dims that carry it when swapped in alone (`swap_attribution`; obs dim: change of g_k).", "",
+             "| iteration k | change of g_k | largest rises | largest falls |", "|---:|---:|---|---|"]
+    for row in rows:
+        effects = sorted(((effect, int(dim)) for dim, effect in row["dims_sampled"].items() if dim != "-1"),
+                         reverse=True)
+        cell = lambda part: ", ".join(f"{dim}: {effect:+.2f}" for effect, dim in part)  # noqa: E731
+        lines.append(f"| {row['iteration']} | {row['g_sampled_after'] - row['g_sampled_before']:+.2f} | "
+                     f"{cell(effects[:shown])} | {cell(effects[::-1][:shown])} |")
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
@@ -102,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--model", choices=MODELS, help="the model CPU MuJoCo simulates (default: the run's)")
     parser.add_argument("--seed", type=int, default=0, help="resets and noise draws (default 0)")
     parser.add_argument("--workers", type=int, default=1, help="processes stepping the envs (default 1)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an earlier reward_drift.md / .png / .json")
+    parser.add_argument("--overwrite", action="store_true", help="replace the outputs of an earlier run")
     return parser
 
 
@@ -119,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
         if not iterations:
             raise UsageError(f"{run_dir} has no exports/export_k with policies k-1 and k (an IRL run of "
                              "reference_dapg.py saves them with each policy since 2026-12-21)")
-        outputs = [run_dir / "plots" / f"reward_drift.{suffix}" for suffix in ("md", "png", "json")]
+        outputs = [run_dir / "plots" / name for name in ("reward_drift.md", "reward_drift.png", "reward_drift.json",
+                                                         "reward_drift_dims.md")]
         existing = [str(p) for p in outputs if p.exists()]
         if existing and not args.overwrite:
             raise UsageError(f"{', '.join(existing)} exist; pass --overwrite to replace them")
@@ -165,17 +198,22 @@ def main(argv: list[str] | None = None) -> int:
                 row[f"success_sampled_{name}"] = float(success_rate(goals[:, sampled], min_steps))
                 row[f"success_mean_{name}"] = (float(success_rate(goals[:, mean], min_steps)) if args.mean_episodes
                                                else float("nan"))
+            sampled = slice(0, args.sampled_episodes)
+            row["dims_sampled"] = {str(i): effect for i, effect in swap_attribution(
+                reward, np.asarray(before.obs)[:, sampled], np.asarray(after.obs)[:, sampled],
+                np.asarray(before.actions)[:, sampled]).items()}
             rows.append(row)
             episodes.pop(k - 1)
             print(" ".join(f"{c} {row[c]:.3g}" for c in COLUMNS), flush=True)
     finally:
         pool.close()
-    out_md, out_png, out_json = outputs
+    out_md, out_png, out_json, out_dims = outputs
     out_md.parent.mkdir(parents=True, exist_ok=True)
     write_table(rows, out_md)
+    write_dims_table(rows, out_dims)
     plot(rows, out_png, f"{options.task} {options.method}: each step's learned reward ({run_dir.name})")
     out_json.write_text(json.dumps(rows, indent=1), encoding="utf-8")
-    print(f"wrote {out_md}, {out_png}, {out_json}")
+    print(f"wrote {out_md}, {out_dims}, {out_png}, {out_json}")
     return 0
 
 

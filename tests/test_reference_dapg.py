@@ -184,6 +184,12 @@ def test_an_irl_method_fits_its_discriminator_on_the_reference_episodes(tmp_path
                             jnp.zeros((sum(map(len, steps)), 28)))
     assert table["g_demos"] == pytest.approx(float(jnp.mean(g)), rel=1e-5)
     assert table["g_sampled_before"] != table["g_sampled_after"]  # two different policies...
+    # the dims: one effect per reward-input dim, and all of them swapped at once give the step's whole change
+    # (the state-only reward of ours sees states only)
+    assert sorted(int(d) for d in table["dims_sampled"]) == [-1, *reward_2.spec.reward_feature_indices]
+    assert table["dims_sampled"]["-1"] == pytest.approx(table["g_sampled_after"] - table["g_sampled_before"],
+                                                        rel=1e-5, abs=1e-5)
+    assert "| 2 |" in (out / "plots" / "reward_drift_dims.md").read_text()
     # ...from the same resets and noise: with policy 1 replaced by policy 2, "before" and "after" are the same
     (out / "policies" / "policy_0001.npz").write_bytes((out / "policies" / "policy_0002.npz").read_bytes())
     again = subprocess.run(drift + [str(out)], capture_output=True, text=True, cwd=EXPERIMENTS, timeout=600)
