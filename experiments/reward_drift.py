@@ -46,13 +46,12 @@ COLUMNS = ("iteration", "g_demos", "g_sampled_before", "g_sampled_after", "g_mea
            "success_sampled_after", "success_mean_after")
 
 
-def mean_reward(fixed_reward, obs: np.ndarray, actions: np.ndarray, weight: np.ndarray | None = None) -> float:
-    """Mean of g(s, a) over steps; obs (..., obs_dim), actions (..., act_dim), weight (...) or None (all 1)."""
-    obs2 = jnp.asarray(obs.reshape(-1, obs.shape[-1]))
-    values = np.asarray(unnormalized_reward(fixed_reward.spec, fixed_reward.discriminator_params, obs2,
-                                            jnp.asarray(actions.reshape(-1, actions.shape[-1]))))
-    weight = np.ones_like(values) if weight is None else weight.reshape(-1).astype(np.float64)
-    return float(np.sum(values * weight) / np.sum(weight))
+def mean_reward(fixed_reward, obs: np.ndarray, actions: np.ndarray) -> float:
+    """Mean of g(s, a) over steps; obs (..., obs_dim), actions (..., act_dim)."""
+    values = unnormalized_reward(fixed_reward.spec, fixed_reward.discriminator_params,
+                                 jnp.asarray(obs.reshape(-1, obs.shape[-1])),
+                                 jnp.asarray(actions.reshape(-1, actions.shape[-1])))
+    return float(jnp.mean(values))
 
 
 def swap_attribution(fixed_reward, obs_before: np.ndarray, obs_after: np.ndarray,
@@ -171,15 +170,19 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     reset_seeds = rng.integers(0, 2**31 - 1, size=batch)
     model = args.model or saved["reference"]["model"]
+    # The same noise draws for every policy: a pair's sampled episodes differ only by the policies.
+    noise = np.random.default_rng([args.seed, 1]).standard_normal(
+        (horizon, args.sampled_episodes, demos["actions"].shape[-1])).astype(np.float32)
+    sampled, mean = slice(0, args.sampled_episodes), slice(args.sampled_episodes, batch)
     pool = ReferencePool(options.task, model, batch, args.workers)
     episodes = {}
 
-    def episodes_of(k: int):
+    def episodes_of(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Policy k's episodes: obs (T, B, obs_dim), actions (T, B, act_dim), goal_achieved (T, B)."""
         if k not in episodes:
             policy = load_policy_npz(run_dir / "policies" / f"policy_{k:04d}.npz")
-            noise = np.random.default_rng([args.seed, 1]).standard_normal(
-                (horizon, args.sampled_episodes, policy.transform.out_shift.shape[0])).astype(np.float32)
-            episodes[k] = reference_rollout(pool, policy, reset_seeds, noise, horizon)
+            trajectory = reference_rollout(pool, policy, reset_seeds, noise, horizon)
+            episodes[k] = tuple(np.asarray(x) for x in (trajectory.obs, trajectory.actions, trajectory.goal_achieved))
         return episodes[k]
 
     rows = []
@@ -188,20 +191,16 @@ def main(argv: list[str] | None = None) -> int:
             before, after = episodes_of(k - 1), episodes_of(k)
             reward = rewards[k]
             row = {"iteration": k, "g_demos": mean_reward(reward, demos["observations"], demos["actions"])}
-            for name, trajectory in (("before", before), ("after", after)):
-                obs, actions = np.asarray(trajectory.obs), np.asarray(trajectory.actions)  # (T, B, ...)
-                sampled, mean = slice(0, args.sampled_episodes), slice(args.sampled_episodes, batch)
+            for name, (obs, actions, goals) in (("before", before), ("after", after)):
                 row[f"g_sampled_{name}"] = mean_reward(reward, obs[:, sampled], actions[:, sampled])
                 row[f"g_mean_{name}"] = (mean_reward(reward, obs[:, mean], actions[:, mean]) if args.mean_episodes
                                          else float("nan"))
-                goals = np.asarray(trajectory.goal_achieved)
                 row[f"success_sampled_{name}"] = float(success_rate(goals[:, sampled], min_steps))
                 row[f"success_mean_{name}"] = (float(success_rate(goals[:, mean], min_steps)) if args.mean_episodes
                                                else float("nan"))
-            sampled = slice(0, args.sampled_episodes)
+            (obs_before, actions_before, _), (obs_after, _, _) = before, after
             row["dims_sampled"] = {str(i): effect for i, effect in swap_attribution(
-                reward, np.asarray(before.obs)[:, sampled], np.asarray(after.obs)[:, sampled],
-                np.asarray(before.actions)[:, sampled]).items()}
+                reward, obs_before[:, sampled], obs_after[:, sampled], actions_before[:, sampled]).items()}
             rows.append(row)
             episodes.pop(k - 1)
             print(" ".join(f"{c} {row[c]:.3g}" for c in COLUMNS), flush=True)

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_irl.envs import door, hammer, pen, relocate
+from mjx_irl.envs import env_class
 from mjx_irl.irl.config import IRLConfig
 from mjx_irl.irl.discriminator import (
     Transitions,
@@ -106,7 +106,6 @@ AUTHORS_VISIBLE_TRAILING_DIMS = {"hammer": 19, "door": 12, "pen": 21, "relocate"
 
 @pytest.mark.parametrize("task", sorted(AUTHORS_VISIBLE_TRAILING_DIMS))
 def test_task_features_are_the_authors_visible_indices(task):
-    env_class = {"hammer": hammer.HammerEnv, "door": door.DoorEnv, "pen": pen.PenEnv,
-                 "relocate": relocate.RelocateEnv}[task]
-    authors = np.arange(env_class.observation_size)[slice(-AUTHORS_VISIBLE_TRAILING_DIMS[task], None)]
-    assert env_class.task_feature_indices == tuple(int(i) for i in authors)
+    env = env_class(task)  # the class: its constants, no model built
+    authors = np.arange(env.observation_size)[slice(-AUTHORS_VISIBLE_TRAILING_DIMS[task], None)]
+    assert env.task_feature_indices == tuple(int(i) for i in authors)

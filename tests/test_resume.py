@@ -199,7 +199,8 @@ def test_sweep_members_equal_separate_runs_and_the_table_summarises_seeds(tmp_pa
                     # inputs: measured (2026-12-21, CPU, beta 0 seed 1, iteration 1) a 4e-6 relative difference
                     # in the discriminator loss gave CG residuals 0.053 vs 0.0074 and KLs 0.0545 vs 0.0414
                     # (24 %). Both steps are still NPG steps of about the normalised size, which is what this
-                    # bound checks; the policy that a step produces is compared tightly at the next iteration.
+                    # bound checks; the policy a step produces is compared (at 2e-2) through the next
+                    # iteration's figures, for every step but the last.
                     if name == "policy_kl" and single["iteration"] > 0:
                         assert 0.2 * npg_step_size < member[name] < 2 * npg_step_size, member[name]
                         np.testing.assert_allclose(member[name], single[name], rtol=0.5, err_msg=name)
