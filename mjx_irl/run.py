@@ -129,6 +129,8 @@ class RunOptions:
       min_log_std: the policy's log-std floor (``PolicyConfig.min_log_std``), None for its default.
       cg_initial_guess, cg_iterations: the NPG step's CG (``NPGConfig``), None for its defaults.
       npg_step_size: the NPG step's normalised step size delta (``NPGConfig``), None for its default.
+      discriminator_loss_threshold: a fit stops at the first minibatch whose loss is below it
+        (``IRLConfig.loss_threshold``), None for its default.
     """
 
     task: str
@@ -155,6 +157,7 @@ class RunOptions:
     cg_initial_guess: str | None = None
     cg_iterations: int | None = None
     npg_step_size: float | None = None
+    discriminator_loss_threshold: float | None = None  # runs before 2026-12-21's twentieth session: the default
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunOptions:
@@ -234,6 +237,10 @@ def _npg_step_size(text: str) -> float:
     return cli.validate_positive(text, "--npg-step-size", "the normalised NPG step size")
 
 
+def _discriminator_loss_threshold(text: str) -> float:
+    return cli.validate_positive(text, "--discriminator-loss-threshold", "the loss that stops a discriminator fit")
+
+
 def _min_log_std(text: str) -> float:
     # below 0: the floor must lie under a fresh policy's std of 1 (PolicyConfig.init_log_std)
     return cli.validate_negative(text, "--min-log-std", "the policy's log-std floor")
@@ -286,6 +293,10 @@ def build_parser() -> argparse.ArgumentParser:
     add("--omega", type=cli.validate_omega,
         help=f"noise-sample ratio omega in [0, 1) (method ours only). Default {irl.noise_sample_ratio} "
              "(Orbik et al.; authors' code samples_percent 20)")
+    add("--discriminator-loss-threshold", type=_discriminator_loss_threshold, metavar="LOSS",
+        help=f"IRL methods: a discriminator fit stops at the first minibatch whose loss is below LOSS (> 0). "
+             f"Default {irl.loss_threshold} (Orbik et al.); the authors' code stops at 3.5 (AIRL.fit's "
+             "minimal_loss default, which their IRL.fit_irl does not override)")
     add("--mask", action=argparse.BooleanOptionalAction,
         help="feed the reward model only the task features of the observation (Orbik et al.). Default: on for "
              "ours and ours-no-noise, off for airl and gail")
@@ -405,6 +416,8 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
     _rejects(not irl and (beta is not None or "beta" in swept),
              f"beta applies to the IRL methods ({', '.join(IRL_METHODS)}), not {method}")
     _rejects(not irl and mask is not None, f"--mask applies to the IRL methods, not {method}")
+    _rejects(not irl and "discriminator_loss_threshold" in flags,
+             f"--discriminator-loss-threshold applies to the IRL methods, not {method}")
     _rejects((omega is not None or "omega" in swept) and method != "ours",
              f"omega (noise samples) applies to method ours only, not {method}")
     _rejects(method == "airl" and mask is True,
@@ -455,6 +468,7 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         cg_initial_guess=flags.get("cg_initial_guess"),
         cg_iterations=flags.get("cg_iterations"),
         npg_step_size=flags.get("npg_step_size"),
+        discriminator_loss_threshold=flags.get("discriminator_loss_threshold"),
     )
 
 
@@ -480,6 +494,8 @@ def irl_config_of(options: RunOptions) -> IRLConfig:
         overrides["noise_sample_ratio"] = options.omega
     if options.mask is not None:
         overrides["use_feature_mask"] = options.mask
+    if options.discriminator_loss_threshold is not None:
+        overrides["loss_threshold"] = options.discriminator_loss_threshold
     omegas = [options.omega or 0.0] + [v for name, values in options.sweep if name == "omega" for v in values]
     if max(omegas) > IRLConfig.max_noise_sample_ratio:
         overrides["max_noise_sample_ratio"] = max(omegas)

@@ -90,7 +90,8 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
     for flag in ("--task", "--method", "--beta", "--omega", "--mask", "--seed", "--seeds", "--iterations",
                  "--num-envs", "--demos", "--out", "--resume", "--overwrite", "--checkpoint-every",
                  "--fixed-reward", "--sweep", "--preset", "--sweep-chunk", "--demo-weight", "--demo-weight-decay",
-                 "--bc-epochs", "--exploration-std", "--min-log-std", "--cg-start", "--cg-iterations", "--npg-step-size"):
+                 "--bc-epochs", "--exploration-std", "--min-log-std", "--cg-start", "--cg-iterations", "--npg-step-size",
+                 "--discriminator-loss-threshold"):
         assert flag in text, flag
     # the defaults, with where they come from
     for fragment in ("Default 0.0 (authors' code, IRL.yaml normalization_lr)", "Default 0.2 (Orbik et al.",
@@ -100,7 +101,8 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
                      "Default 0.1 (DAPG paper; the IRL authors' code", "Default 0.95 (DAPG paper",
                      "Default 5 (DAPG paper and hand_dapg dapg.txt bc_epochs",
                      "Default -3.0 (mjrl gaussian_mlp.py min_log_std", "Default 10 (mjrl npg_cg.py)",
-                     "gradient (x0 = g, mjrl npg_cg.py; the default)", "Default 0.1 (DAPG paper)"):
+                     "gradient (x0 = g, mjrl npg_cg.py; the default)", "Default 0.1 (DAPG paper)",
+                     "Default 0.01 (Orbik et al.); the authors' code stops at 3.5"):
         assert fragment in text, fragment
     assert "point_mass" not in text and "sleep" not in text  # the test hooks stay hidden
 
@@ -177,6 +179,22 @@ def test_small_std_flags_reach_the_configs_and_old_configs_keep_their_defaults()
     for name in ("exploration_std", "min_log_std", "cg_initial_guess", "cg_iterations", "npg_step_size"):
         del stored[name]  # a config.json written before the flags existed
     assert run.RunOptions.from_json(stored) == default
+
+
+def test_discriminator_loss_threshold_reaches_the_fit_and_old_configs_keep_its_default():
+    from mjx_irl.irl.config import IRLConfig
+
+    parser = run.build_parser()
+    for method in ("ours", "airl"):
+        argv = ["--task", "hammer", "--method", method]
+        given = run.resolve_options(parser.parse_args(argv + ["--discriminator-loss-threshold", "3.5"]), None, "cpu")
+        irl = run.train_config_of(given).irl
+        assert irl == IRLConfig.for_method(method, loss_threshold=3.5)
+        default = run.resolve_options(parser.parse_args(argv), None, "cpu")
+        assert run.train_config_of(default).irl.loss_threshold == IRLConfig.loss_threshold == 0.01
+        stored = runlog.config_to_json(default)
+        del stored["discriminator_loss_threshold"]  # a config.json written before the flag existed
+        assert run.RunOptions.from_json(stored) == default
 
 
 def test_eval_episodes_follow_the_preset_reach_the_config_and_old_configs_read_as_none():
@@ -295,6 +313,10 @@ BAD_INPUT = [
     ("min log std not below 0", ["--task", "door", "--min-log-std", "800"], ["--min-log-std", "must be < 0"]),
     ("unknown cg start", ["--task", "door", "--cg-start", "previous"], ["--cg-start", "invalid choice"]),
     ("negative npg step size", ["--task", "door", "--npg-step-size", "-0.1"], ["--npg-step-size", "must be > 0"]),
+    ("discriminator loss threshold on dapg",
+     ["--task", "door", "--method", "dapg", "--discriminator-loss-threshold", "3.5"], ["IRL methods, not dapg"]),
+    ("discriminator loss threshold 0", ["--task", "door", "--discriminator-loss-threshold", "0"],
+     ["--discriminator-loss-threshold", "must be > 0"]),
     ("zero cg iterations", ["--task", "door", "--cg-iterations", "0"], ["--cg-iterations", "at least 1"]),
     ("negative eval episodes", ["--task", "door", "--eval-episodes", "-1"], ["--eval-episodes", "at least 0"]),
     ("no task", [], ["--task is required"]),

@@ -66,7 +66,9 @@ class IRLConfig:
     policy_minibatch_size: int = 256  # [Orbik code] IRL.yaml discr.batch_size: 256 (generator side)
     expert_minibatch_size: int = 256  # [Orbik code] IRL.yaml discr.batch_size: 256 (expert side)
     minibatches_per_fit: int = 30  # [Orbik code] IRL.yaml max_itrs: 30
-    loss_threshold: float = 0.01  # [Orbik]: stop a fit once the discriminator loss is below 0.01
+    # [Orbik]: stop a fit once the discriminator loss is below 0.01. [Orbik code] stops at 3.5 (airl_state.py
+    # AIRL.fit minimal_loss=3.5; irl.py fit_irl passes none): run.py --discriminator-loss-threshold 3.5.
+    loss_threshold: float = 0.01
     min_policy_updates: int = 1  # [Orbik code] helper_functions irl_kwargs min_updates=1
     max_policy_updates: int = 4  # [Orbik code] IRL.yaml max_gen_updates: 4
     policy_update_ramp_iterations: int = 150  # [Orbik code] IRL.yaml steps_till_max_gen_updates: 150
