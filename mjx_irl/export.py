@@ -8,7 +8,7 @@ An export directory holds three files, none of them pickled:
 ``reward.npz`` (absent when the run had no learned reward: dapg, npg on the env reward)
     the discriminator weights under flat keys ``<network>/<flax path>``, e.g. ``reward/params/fc0/kernel``
     (in, out) float32 and ``reward/params/fc0/bias`` (out,), ``shaping/...`` for the AIRL shaping
-    potential h (not part of the reward), and the normaliser state ``normalizer/mean`` (mu) and
+    potential h (not part of the reward; it sees ``s[shaping_feature_indices]``), and the normaliser state ``normalizer/mean`` (mu) and
     ``normalizer/second_moment`` (nu), () float32.
 ``spec.json``
     what is needed to use them: task, observation/action sizes, method, the architecture of the policy
@@ -126,6 +126,7 @@ def _reward_spec(fixed_reward) -> dict[str, Any]:
         "activation": "relu",
         "discount": spec.discount,
         "feature_indices": list(spec.reward_feature_indices),
+        "shaping_feature_indices": list(spec.shaping_feature_indices),
         "normalizer": {
             "mu": float(normalizer.mean),
             "sigma": float(reward_std(normalizer, fixed_reward.reward_norm_min_variance)),
@@ -257,7 +258,12 @@ def _discriminator_spec(reward: Mapping[str, Any], observation_size: int):
                                       shaping_hidden_sizes=tuple(reward["shaping_hidden_sizes"]), **common)
     else:
         raise ExportError(f"unknown reward kind {kind!r}")
-    return make_discriminator(config, observation_size, tuple(int(i) for i in reward["feature_indices"]))
+    spec = make_discriminator(config, observation_size, tuple(int(i) for i in reward["feature_indices"]))
+    if kind != "airl_state_only":
+        return spec
+    # Exports from before 2026-12-21 have no entry: their h saw the reward's features (IRLConfig.mask_shaping).
+    shaping = reward.get("shaping_feature_indices", reward["feature_indices"])
+    return spec.replace(shaping_feature_indices=tuple(int(i) for i in shaping))
 
 
 def load_export(directory: str | os.PathLike):

@@ -11,7 +11,13 @@ A preset only sets how big a run is; the method's own hyperparameters keep the d
 
 Sources cited below:
   [Orbik code] github.com/Jendker/inverse_rl_dexterous_hand, ``configs/default.yaml`` and
-    ``configs/config/IRL.yaml``.
+    ``configs/config/IRL.yaml``; its training loop is github.com/Jendker/mjrl ``mjrl/utils/train_agent.py``.
+
+An iteration here is one policy (NPG) update on one batch of trajectories. The authors' IRL "steps" are
+outer iterations: outer iteration i runs n(i) = int(1 + 3 i / 150) policy updates (capped at 4,
+``calculate_policy_update_count``), then one discriminator fit. Their 200 steps are thus 50 x (1 + 2 + 3 + 4)
+= 500 policy updates and 200 fits, which is what 500 iterations here run (``irl.fit.policy_updates_per_fit``
+counts fits the same way).
   [findings] ../shared/notes/mjx-adroit-findings.md (MJX throughput measured on one H100).
 """
 
@@ -50,7 +56,7 @@ class Preset:
 PAPER = Preset(
     name="paper",
     num_trajectories=200,  # [Orbik code] default.yaml train.num_traj: 200 (as the DAPG paper)
-    irl_iterations=200,  # [Orbik code] IRL.yaml train.steps: 200
+    irl_iterations=500,  # [Orbik code] IRL.yaml train.steps: 200 outer iterations = 500 policy updates (above)
     rl_iterations=100,  # [Orbik code] default.yaml train.steps: 100 (hand_dapg dapg.txt rl_num_iter)
     checkpoint_every=15,  # [Orbik code] default.yaml train.save_freq: 15
     # hand_dapg dapg/examples/dapg.txt eval_rollouts: 25 (mean actions, every iteration), rounded up to a
@@ -63,7 +69,7 @@ GPU = Preset(
     # [findings] MJX env throughput on one H100 grows up to a batch of ~4096 envs (90K steps/s) and then
     # flattens (98.7K at 8192); the whole training step at this size is not measured yet.
     num_trajectories=4096,
-    irl_iterations=200,  # as PAPER: [Orbik code] IRL.yaml train.steps
+    irl_iterations=500,  # as PAPER: [Orbik code] IRL.yaml train.steps, 200 outer = 500 policy updates
     rl_iterations=100,  # as PAPER: [Orbik code] default.yaml train.steps
     checkpoint_every=15,  # as PAPER: [Orbik code] default.yaml train.save_freq
     evaluation_episodes=32,  # as PAPER: hand_dapg dapg.txt eval_rollouts, rounded up to a multiple of 8

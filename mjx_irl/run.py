@@ -129,6 +129,8 @@ class RunOptions:
       min_log_std: the policy's log-std floor (``PolicyConfig.min_log_std``), None for its default.
       cg_initial_guess, cg_iterations: the NPG step's CG (``NPGConfig``), None for its defaults.
       npg_step_size: the NPG step's normalised step size delta (``NPGConfig``), None for its default.
+      mask_shaping: whether AIRL's shaping potential h sees only the masked features too
+        (``IRLConfig.mask_shaping``), None for its default.
       discriminator_loss_threshold: a fit stops at the first minibatch whose loss is below it
         (``IRLConfig.loss_threshold``), None for its default.
     """
@@ -158,6 +160,7 @@ class RunOptions:
     cg_iterations: int | None = None
     npg_step_size: float | None = None
     discriminator_loss_threshold: float | None = None  # runs before 2026-12-21's twentieth session: the default
+    mask_shaping: bool | None = None  # runs before it masked h: from_json reads a missing entry as True
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunOptions:
@@ -165,6 +168,8 @@ class RunOptions:
         data = dict(data)
         data["seeds"] = tuple(data["seeds"])
         data["sweep"] = tuple((name, tuple(values)) for name, values in data["sweep"])
+        if "mask_shaping" not in data and data["method"] in IRL_METHODS:
+            data["mask_shaping"] = True  # what every IRL run before the entry existed did
         return cls(**data)
 
 
@@ -283,7 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
              "the default is npg")
     add("--preset", choices=tuple(presets.PRESETS),
         help=f"run size (mjx_irl/presets.py): paper = {paper.num_trajectories} trajectories/iteration and "
-             f"{paper.irl_iterations} iterations (IRL; {paper.rl_iterations} for dapg/npg) as the paper; gpu = "
+             f"{paper.irl_iterations} iterations (IRL: the authors' 200 outer iterations of 1-4 policy updates "
+             f"each, 200 discriminator fits; {paper.rl_iterations} for dapg/npg) as the paper; gpu = "
              f"{presets.GPU.num_trajectories} trajectories/iteration; cpu-smoke = {smoke.num_trajectories} "
              f"trajectories, {smoke.irl_iterations} iterations, under 10 minutes on 2 CPU cores. "
              "Default: paper on a GPU, else cpu-smoke")
@@ -300,6 +306,10 @@ def build_parser() -> argparse.ArgumentParser:
     add("--mask", action=argparse.BooleanOptionalAction,
         help="feed the reward model only the task features of the observation (Orbik et al.). Default: on for "
              "ours and ours-no-noise, off for airl and gail")
+    add("--mask-shaping", action=argparse.BooleanOptionalAction,
+        help="with the mask on, feed AIRL's shaping potential h (state-only f = g(s) + h(s') - h(s)) the masked "
+             "features too. Default off: h sees the whole observation, as in the authors' code (airl_state.py "
+             "Discriminator masks only g's input); this project masked h too before 2026-12-21")
     add("--cone", choices=("pyramidal", "elliptic"),
         help="friction cone of the MJX contacts. Default pyramidal (as shipped); elliptic (the hand "
              "self-collisions become near-frictionless condim 3) stands in for the reference's noslip, which MJX "
@@ -338,8 +348,9 @@ def build_parser() -> argparse.ArgumentParser:
     add("--seeds", type=cli.parse_seeds,
         help="train several seeds at once, vmapped, e.g. 0-4 or 0,2,5 (replaces --seed)")
     add("--iterations", type=_positive_int,
-        help=f"training iterations. Default: the preset's (paper: {paper.irl_iterations} for the IRL methods, "
-             f"authors' IRL.yaml train.steps; {paper.rl_iterations} for dapg/npg, their default.yaml)")
+        help=f"training iterations, one policy update each. Default: the preset's (paper: {paper.irl_iterations} "
+             f"for the IRL methods, the policy updates of the authors' IRL.yaml train.steps 200, mjx_irl/presets.py; "
+             f"{paper.rl_iterations} for dapg/npg, their default.yaml)")
     add("--num-envs", type=_positive_int,
         help="trajectories (parallel envs) per iteration and member. Default: the preset's "
              f"({paper.num_trajectories} for paper, as the DAPG paper and the authors' default.yaml)")
@@ -416,6 +427,7 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
     _rejects(not irl and (beta is not None or "beta" in swept),
              f"beta applies to the IRL methods ({', '.join(IRL_METHODS)}), not {method}")
     _rejects(not irl and mask is not None, f"--mask applies to the IRL methods, not {method}")
+    _rejects(not irl and "mask_shaping" in flags, f"--mask-shaping applies to the IRL methods, not {method}")
     _rejects(not irl and "discriminator_loss_threshold" in flags,
              f"--discriminator-loss-threshold applies to the IRL methods, not {method}")
     _rejects((omega is not None or "omega" in swept) and method != "ours",
@@ -469,6 +481,7 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         cg_iterations=flags.get("cg_iterations"),
         npg_step_size=flags.get("npg_step_size"),
         discriminator_loss_threshold=flags.get("discriminator_loss_threshold"),
+        mask_shaping=flags.get("mask_shaping"),
     )
 
 
@@ -494,6 +507,8 @@ def irl_config_of(options: RunOptions) -> IRLConfig:
         overrides["noise_sample_ratio"] = options.omega
     if options.mask is not None:
         overrides["use_feature_mask"] = options.mask
+    if options.mask_shaping is not None:
+        overrides["mask_shaping"] = options.mask_shaping
     if options.discriminator_loss_threshold is not None:
         overrides["loss_threshold"] = options.discriminator_loss_threshold
     omegas = [options.omega or 0.0] + [v for name, values in options.sweep if name == "omega" for v in values]

@@ -62,6 +62,7 @@ def test_export_files_and_spec(trained):
     reward = spec["reward"]
     assert reward["kind"] == "airl_state_only" and reward["feature_indices"] == list(env.task_feature_indices)
     assert reward["reward_hidden_sizes"] == [64, 64] and reward["shaping_hidden_sizes"] == [48, 48]
+    assert reward["shaping_feature_indices"] == list(range(6))  # h sees the whole observation (authors' code)
     trainer, step, state = restored_member(run_dir)
     assert spec["source"] == {"run_dir": str(run_dir), "iteration": step, "member": 0, "configuration": "default",
                               "seed": 123}
@@ -99,6 +100,26 @@ def test_exported_reward_equals_a_numpy_forward_pass_of_the_saved_weights(traine
     np.testing.assert_array_equal(np.asarray(train.fixed_reward_value(live, obs, actions)),
                                   np.asarray(train.fixed_reward_value(fixed, obs, actions)))
     assert spec["reward"]["normalizer"]["min_variance"] == fixed.reward_norm_min_variance
+
+
+def test_an_export_from_before_the_shaping_entry_reads_with_a_masked_shaping_potential(trained, tmp_path):
+    """Exports from before 2026-12-21 have no shaping_feature_indices: their h saw the reward's features, so
+    their reward.npz holds a shaping kernel of that many inputs, which loads; today's full-width one does not."""
+    _, out = trained
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    spec = json.loads((old / "spec.json").read_text())
+    indices = spec["reward"].pop("shaping_feature_indices")
+    (old / "spec.json").write_text(json.dumps(spec))
+    with pytest.raises(export.ExportError, match="does not hold the weights the spec describes"):
+        export.load_export(old)
+    features = spec["reward"]["feature_indices"]
+    assert len(features) < len(indices)
+    with np.load(old / "reward.npz", allow_pickle=False) as reward_npz:
+        kernel = reward_npz["shaping/params/fc0/kernel"]
+    _rewrite_reward(old, **{"shaping/params/fc0/kernel": kernel[features]})
+    _, fixed, _ = export.load_export(old)
+    assert fixed.spec.shaping_feature_indices == tuple(features)
 
 
 def _rewrite_reward(export_dir: Path, **changes) -> None:

@@ -50,6 +50,10 @@ BATCH = Transitions(
 #          sample 1: g = 2*0 + .5 = .5, h(s) = 3*2 = 6, h(s') = 3*relu(-.5) = 0.
 G_HAND = np.array([2.5, 0.5])
 H_S_HAND, H_NEXT_HAND = np.array([6.0, 6.0]), np.array([3.0, 0.0])
+# The authors' h sees the whole observation: h(s) = 3 relu(0.1 s0 + s2 + s3 - 1), which reads masked-out dim 0.
+# By hand: sample 0: h(s) = 3*2.9 = 8.7, h(s') = 3*1.7 = 5.1; sample 1: h(s) = 3*2.5 = 7.5, h(s') = 3*relu(-.8) = 0.
+H_FULL_PARAMS = dense_params(([[0.1], [0.0], [1.0], [1.0]], [-1.0]), ([[3.0]], [0.0]))
+H_FULL_S_HAND, H_FULL_NEXT_HAND = np.array([8.7, 7.5]), np.array([5.1, 0.0])
 
 
 def small_config(**overrides):
@@ -59,21 +63,29 @@ def small_config(**overrides):
 
 def test_state_only_airl_logits_match_hand_computation():
     for discount in (1.0, 0.5):
-        spec = make_discriminator(small_config(discriminator_discount=discount), OBS_SIZE, TASK_FEATURES)
-        params = {"reward": G_PARAMS, "shaping": H_PARAMS}
-        f_hand = G_HAND + discount * H_NEXT_HAND - H_S_HAND  # discount 1: [-.5, -5.5]
-        np.testing.assert_allclose(airl_f(spec, params, BATCH.obs, BATCH.action, BATCH.next_obs), f_hand, rtol=1e-6)
-        logits = discriminator_logits(spec, params, BATCH)
-        np.testing.assert_allclose(logits, f_hand - np.array([-1.5, 0.5]), rtol=1e-6)
-    np.testing.assert_allclose(discriminator_logits(make_discriminator(small_config(), OBS_SIZE, TASK_FEATURES),
-                                                    params, BATCH), [1.0, -6.0], rtol=1e-6)
+        for mask_shaping, h_params, h_s, h_next in ((True, H_PARAMS, H_S_HAND, H_NEXT_HAND),
+                                                    (False, H_FULL_PARAMS, H_FULL_S_HAND, H_FULL_NEXT_HAND)):
+            config = small_config(discriminator_discount=discount, mask_shaping=mask_shaping)
+            spec = make_discriminator(config, OBS_SIZE, TASK_FEATURES)
+            params = {"reward": G_PARAMS, "shaping": h_params}
+            f_hand = G_HAND + discount * h_next - h_s  # discount 1: [-.5, -5.5] masked h, [-1.1, -7] full h
+            np.testing.assert_allclose(airl_f(spec, params, BATCH.obs, BATCH.action, BATCH.next_obs), f_hand,
+                                       rtol=1e-6)
+            logits = discriminator_logits(spec, params, BATCH)
+            np.testing.assert_allclose(logits, f_hand - np.array([-1.5, 0.5]), rtol=1e-6)
+    masked_h = make_discriminator(small_config(mask_shaping=True), OBS_SIZE, TASK_FEATURES)
+    np.testing.assert_allclose(discriminator_logits(masked_h, {"reward": G_PARAMS, "shaping": H_PARAMS}, BATCH),
+                               [1.0, -6.0], rtol=1e-6)
+    full_h = make_discriminator(small_config(), OBS_SIZE, TASK_FEATURES)  # the default: h on the whole obs
+    np.testing.assert_allclose(discriminator_logits(full_h, {"reward": G_PARAMS, "shaping": H_FULL_PARAMS}, BATCH),
+                               [0.4, -7.5], rtol=1e-6)
     # The policy's reward is g(s) alone.
     np.testing.assert_allclose(unnormalized_reward(spec, params, BATCH.obs, BATCH.action), G_HAND, rtol=1e-6)
 
 
 def test_airl_logit_is_the_log_odds_of_exp_f_over_exp_f_plus_pi():
     spec = make_discriminator(small_config(), OBS_SIZE, TASK_FEATURES)
-    params = {"reward": G_PARAMS, "shaping": H_PARAMS}
+    params = {"reward": G_PARAMS, "shaping": H_FULL_PARAMS}
     f = np.asarray(airl_f(spec, params, BATCH.obs, BATCH.action, BATCH.next_obs), np.float64)
     pi = np.exp(np.asarray(BATCH.log_prob, np.float64))
     d_reference = np.exp(f) / (np.exp(f) + pi)
@@ -108,7 +120,7 @@ def test_binary_cross_entropy_matches_hand_computation():
 
 
 def test_discriminator_loss_labels_expert_one_and_generator_zero():
-    spec = make_discriminator(small_config(), OBS_SIZE, TASK_FEATURES)
+    spec = make_discriminator(small_config(mask_shaping=True), OBS_SIZE, TASK_FEATURES)
     params = {"reward": G_PARAMS, "shaping": H_PARAMS}
     expert = BATCH  # logits [1, -6]
     generator = BATCH.replace(log_prob=jnp.array([-0.5, -6.0]), weight=jnp.array([1.0, 0.0]))  # logits [0, .5]
@@ -122,7 +134,7 @@ def test_discriminator_loss_labels_expert_one_and_generator_zero():
 @pytest.mark.parametrize(
     "method, reward_form, kind, shapes",
     [
-        ("ours", "state_only", "airl_state_only", {"reward": [(2, 64), (64, 64), (64, 1)], "shaping": [(2, 48), (48, 48), (48, 1)]}),
+        ("ours", "state_only", "airl_state_only", {"reward": [(2, 64), (64, 64), (64, 1)], "shaping": [(4, 48), (48, 48), (48, 1)]}),  # h: whole obs
         ("airl", "state_action", "airl_state_action", {"reward": [(4 + 1, 63), (63, 63), (63, 1)]}),
         ("gail", "state_only", "gail", {"reward": [(4 + 1, 32), (32, 32), (32, 1)]}),
     ],

@@ -47,6 +47,22 @@ def test_policy_update_ramp():
     np.testing.assert_array_equal([int(policy_updates_per_fit(shorter, i)) for i in (0, 4, 5, 9, 10, 99)], [2, 2, 2, 2, 3, 3])
 
 
+def test_paper_preset_runs_the_authors_200_outer_iterations():
+    """The authors' loop (Jendker/mjrl train_agent.py) runs, per outer iteration i < 200 (IRL.yaml train.steps),
+    int((1 - r) + 4 r) policy updates, r = i / 150, then one fit. Our iterations are policy updates, and a fit is
+    due once updates_since_fit + 1 >= policy_updates_per_fit(fits_done) (train.discriminator_stage): the paper
+    preset's IRL iterations must be exactly the authors' policy updates, with one fit per outer iteration."""
+    from mjx_irl.presets import PAPER
+
+    authors_updates = sum(int((1 - min(i / 150, 1)) + 4 * min(i / 150, 1)) for i in range(200))
+    assert authors_updates == 500 == PAPER.irl_iterations
+    config, fits, since_fit = IRLConfig(), 0, 0
+    for _ in range(PAPER.irl_iterations):
+        due = since_fit + 1 >= int(policy_updates_per_fit(config, fits))
+        fits, since_fit = fits + due, 0 if due else since_fit + 1
+    assert (fits, since_fit) == (200, 0)
+
+
 def test_sample_minibatch_draws_valid_samples_without_replacement():
     num, num_valid = 20, 8
     batch = gaussian_transitions(jax.random.PRNGKey(0), num, 0.0)

@@ -1,5 +1,6 @@
-"""Reward-input masking: masked-out obs dims change nothing the reward model outputs, kept dims do, and the
-policy term (log pi on the full observation) is untouched."""
+"""Reward-input masking: masked-out obs dims change nothing the reward model outputs, kept dims do, the
+policy term (log pi on the full observation) is untouched, and AIRL's shaping potential h sees the whole
+observation unless ``mask_shaping``."""
 
 import jax
 import jax.numpy as jnp
@@ -59,9 +60,11 @@ def test_feature_indices_and_selection():
     assert select_reward_features(obs, tuple(range(OBS_SIZE))) is obs
 
 
-@pytest.mark.parametrize("method, reward_form", [("ours", "state_only"), ("ours", "state_action"), ("gail", "state_only")])
-def test_masked_out_dims_do_not_reach_the_reward_model(method, reward_form):
-    config = IRLConfig.for_method(method, reward_form=reward_form, use_feature_mask=True)
+@pytest.mark.parametrize("method, reward_form, mask_shaping", [
+    ("ours", "state_only", True), ("ours", "state_only", False), ("ours", "state_action", False),
+    ("gail", "state_only", False)])
+def test_masked_out_dims_do_not_reach_the_reward_model(method, reward_form, mask_shaping):
+    config = IRLConfig.for_method(method, reward_form=reward_form, use_feature_mask=True, mask_shaping=mask_shaping)
     spec = make_discriminator(config, OBS_SIZE, TASK_FEATURES)
     params = init_discriminator_params(spec, jax.random.PRNGKey(1), ACTION_SIZE)
     batch = make_batch(jax.random.PRNGKey(2))
@@ -74,14 +77,23 @@ def test_masked_out_dims_do_not_reach_the_reward_model(method, reward_form):
     # The policy still sees the masked-out dim: its log pi changed...
     assert np.max(np.abs(masked.log_prob - batch.log_prob)) > 1e-3
     logit_change = discriminator_logits(spec, params, masked) - discriminator_logits(spec, params, batch)
+    f = lambda b: airl_f(spec, params, b.obs, b.action, b.next_obs)
     if spec.kind == "gail":
         np.testing.assert_array_equal(logit_change, 0.0)  # GAIL's logit has no policy term
+    elif spec.kind == "airl_state_only" and not mask_shaping:
+        # ...and, as in the authors' code, the shaping potential h sees the whole observation: f changes by
+        # exactly h's change, h(s'+d) - h(s+d) - (h(s') - h(s)), computed here from h's own weights.
+        assert spec.shaping_feature_indices == tuple(range(OBS_SIZE))
+        assert params["shaping"]["params"]["fc0"]["kernel"].shape == (OBS_SIZE, 48)
+        h = lambda o: spec.shaping_network.apply(params["shaping"], o)[..., 0]
+        shaping = lambda b: h(b.next_obs) - h(b.obs)
+        np.testing.assert_allclose(f(masked) - f(batch), shaping(masked) - shaping(batch), rtol=1e-5, atol=1e-6)
+        assert np.max(np.abs(f(masked) - f(batch))) > 1e-4
     else:
         # ...and that is the only way the dim reaches the AIRL logit f - log pi: f itself is unchanged.
-        np.testing.assert_array_equal(
-            airl_f(spec, params, masked.obs, masked.action, masked.next_obs),
-            airl_f(spec, params, batch.obs, batch.action, batch.next_obs),
-        )
+        if spec.kind == "airl_state_only":
+            assert spec.shaping_feature_indices == TASK_FEATURES
+        np.testing.assert_array_equal(f(masked), f(batch))
         np.testing.assert_allclose(logit_change, -(masked.log_prob - batch.log_prob), rtol=1e-5, atol=1e-6)
 
 

@@ -97,7 +97,7 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
     for fragment in ("Default 0.0 (authors' code, IRL.yaml normalization_lr)", "Default 0.2 (Orbik et al.",
                      "Default 123 (hand_dapg dapg.txt)", "ours (default; Orbik et al. 2021",
                      "Default assets/demos/<task>.npz", "Default runs/<task>-<method>-<YYYYmmdd-HHMMSS>",
-                     "200 trajectories/iteration and 200 iterations", "paper on a GPU, else cpu-smoke",
+                     "200 trajectories/iteration and 500 iterations (IRL: the authors' 200 outer iterations", "paper on a GPU, else cpu-smoke",
                      "Default 0.1 (DAPG paper; the IRL authors' code", "Default 0.95 (DAPG paper",
                      "Default 5 (DAPG paper and hand_dapg dapg.txt bc_epochs",
                      "Default -3.0 (mjrl gaussian_mlp.py min_log_std", "Default 10 (mjrl npg_cg.py)",

@@ -47,6 +47,10 @@ class IRLConfig:
     # AIRL's f: "state_only" g(s) + gamma_d h(s') - h(s), or "state_action" f(s, a). Ignored by "gail".
     reward_form: RewardForm = "state_only"  # [Orbik code] IRL.yaml discr.state_only: true
     use_feature_mask: bool = True  # [Orbik] reward input masking; [Orbik code] helper_functions visible_indices
+    # Whether the mask applies to AIRL's shaping potential h too. [Orbik code] airl_state.py Discriminator masks
+    # only the reward g (rew_input) and feeds h (fitted_value_fn) the whole observation; True is this project's
+    # form before 2026-12-21 (both masked).
+    mask_shaping: bool = False
     noise_sample_ratio: float = 0.2  # [Orbik] omega = 0.2; [Orbik code] samples_percent: 20
     # Static upper bound on omega: sizes the noise-sample arrays so omega can be a traced array below it.
     max_noise_sample_ratio: float = 0.5  # ours: a buffer bound, not a method parameter

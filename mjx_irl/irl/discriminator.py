@@ -11,8 +11,12 @@ with one of two forms of f (selected by ``IRLConfig.reward_form``):
 GAIL's discriminator is a plain classifier, logit = c(s, a), D = sigmoid(logit); the policy's reward is
 -log(1 - D) = softplus(logit).
 
-Every network sees the masked observation ``obs[..., reward_feature_indices]`` (see ``masks.py``); the
-policy term log pi(a|s) is computed by the caller on the full observation and stored in ``Transitions``.
+The reward network (g, f or c) sees the masked observation ``obs[..., reward_feature_indices]`` (see
+``masks.py``). The shaping potential h sees ``obs[..., shaping_feature_indices]``: the whole observation by
+default, as in the authors' code (airl_state.py ``Discriminator``: ``fitted_value_fn`` is built on ``dO`` inputs
+and called on the raw ``obs_t``, ``nobs_t``; only the reward's input goes through ``visible_indices``), or the
+reward's features with ``IRLConfig.mask_shaping`` (this project's form before 2026-12-21). The policy term
+log pi(a|s) is computed by the caller on the full observation and stored in ``Transitions``.
 Adroit episodes never terminate (they end by truncation), so s' is always a real next observation and the
 shaping term needs no absorbing-state handling.
 
@@ -114,8 +118,9 @@ class DiscriminatorSpec:
 
     Attributes:
       kind: one of ``DISCRIMINATOR_KINDS``.
-      reward_feature_indices: the obs dims every network sees (all dims when masking is off).
+      reward_feature_indices: the obs dims the reward network sees (all dims when masking is off).
       reward_network: g (state_only), f (state_action) or the classifier c (gail).
+      shaping_feature_indices: the obs dims the shaping network h sees (state_only AIRL; ``()`` otherwise).
       shaping_network: h for state_only AIRL, else None.
       discount: gamma_d of the shaping term.
     """
@@ -125,6 +130,7 @@ class DiscriminatorSpec:
     reward_network: MLP = struct.field(pytree_node=False)
     shaping_network: MLP | None = struct.field(pytree_node=False)
     discount: float = struct.field(pytree_node=False)
+    shaping_feature_indices: tuple[int, ...] = struct.field(pytree_node=False, default=())
 
 
 def _scalar_relu_mlp(hidden_sizes: tuple[int, ...]) -> MLP:
@@ -140,19 +146,24 @@ def _apply_scalar(network: MLP, params: Params, x: jax.Array) -> jax.Array:
 def make_discriminator(
     config: IRLConfig, observation_size: int, task_feature_indices: tuple[int, ...]
 ) -> DiscriminatorSpec:
-    """The discriminator that ``config`` selects, masked to the env's task features if the mask is on."""
+    """The discriminator that ``config`` selects; its reward network masked to the env's task features if the
+    mask is on, its shaping network too if ``config.mask_shaping``."""
     kind = config.discriminator_kind
     hidden = {
         "airl_state_only": config.reward_hidden_sizes,
         "airl_state_action": config.state_action_hidden_sizes,
         "gail": config.gail_hidden_sizes,
     }[kind]
+    reward_indices = reward_feature_indices(config.use_feature_mask, task_feature_indices, observation_size)
+    shaped = kind == "airl_state_only"
+    shaping_indices = reward_indices if config.mask_shaping else tuple(range(observation_size))
     return DiscriminatorSpec(
         kind=kind,
-        reward_feature_indices=reward_feature_indices(config.use_feature_mask, task_feature_indices, observation_size),
+        reward_feature_indices=reward_indices,
         reward_network=_scalar_relu_mlp(hidden),
-        shaping_network=_scalar_relu_mlp(config.shaping_hidden_sizes) if kind == "airl_state_only" else None,
+        shaping_network=_scalar_relu_mlp(config.shaping_hidden_sizes) if shaped else None,
         discount=float(config.discriminator_discount),
+        shaping_feature_indices=shaping_indices if shaped else (),
     )
 
 
@@ -170,7 +181,8 @@ def init_discriminator_params(spec: DiscriminatorSpec, key: jax.Array, action_si
     in_dim = num_features if spec.kind == "airl_state_only" else num_features + action_size
     params = {"reward": spec.reward_network.init(reward_key, jnp.zeros((1, in_dim), jnp.float32))}
     if spec.shaping_network is not None:
-        params["shaping"] = spec.shaping_network.init(shaping_key, jnp.zeros((1, num_features), jnp.float32))
+        shaping_in = jnp.zeros((1, len(spec.shaping_feature_indices)), jnp.float32)
+        params["shaping"] = spec.shaping_network.init(shaping_key, shaping_in)
     return params
 
 
@@ -180,7 +192,8 @@ def airl_f(spec: DiscriminatorSpec, params: Params, obs: jax.Array, action: jax.
         raise ValueError("GAIL has no f; use discriminator_logits")
     f = _apply_scalar(spec.reward_network, params["reward"], _network_input(spec, obs, action))
     if spec.kind == "airl_state_only":
-        h = lambda o: _apply_scalar(spec.shaping_network, params["shaping"], select_reward_features(o, spec.reward_feature_indices))
+        h = lambda o: _apply_scalar(spec.shaping_network, params["shaping"],
+                                    select_reward_features(o, spec.shaping_feature_indices))
         f = f + spec.discount * h(next_obs) - h(obs)
     return f
 

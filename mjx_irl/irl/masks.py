@@ -1,8 +1,9 @@
 """Reward-input masking [Orbik et al. 2021]: the reward model sees only the task features of the observation.
 
-The policy always sees the full observation; only the discriminator's networks (g, h, f or the GAIL
-classifier) are fed ``obs[..., reward_feature_indices]`` (and ``next_obs`` likewise). Masking off gives
-plain AIRL on the full observation. The indices are static Python ints, so the selection is a fixed
+The policy always sees the full observation; only the discriminator's reward network (g, f or the GAIL
+classifier) is fed ``obs[..., reward_feature_indices]``, and AIRL's shaping potential h (on ``obs`` and
+``next_obs``) as well if ``IRLConfig.mask_shaping`` (the authors' code feeds h the whole observation).
+Masking off gives plain AIRL on the full observation. The indices are static Python ints, so the selection is a fixed
 gather that works under ``jit`` and ``vmap``.
 """
 
