@@ -363,7 +363,8 @@ def discriminator_stage(
 
     Due when  updates_since_fit + 1 >= policy_updates_per_fit(fits_done)  and iteration < freeze_reward_at.
     log pi(a|s) is that of ``policy``, the policy that sampled the rollout. ``member_axis``: see
-    ``cond_per_member``.
+    ``cond_per_member``. The authors' loop fits once after its n policy updates on all n batches, with the
+    experts' log pi under the updated policy; this fits on the latest batch, before its step.
     """
     due = irl.updates_since_fit + 1 >= policy_updates_per_fit(config.irl, irl.fits_done)
     if config.freeze_reward_at is not None:

@@ -3,15 +3,17 @@
 A fit runs ``minibatches_per_fit`` Adam steps (lr 1e-3) on the BCE of ``discriminator.py``. Minibatch k
 draws ``expert_minibatch_size`` (256) expert samples and ``policy_minibatch_size`` (256) generator samples
 (from the pool of policy and valid noise samples, so noise makes up about omega of them), each without
-replacement among the weight > 0 samples. Early stop, as in the authors' code: minibatch k's loss L_k is
-computed first; once some L_k < ``loss_threshold`` (0.01) no further update is applied:
+replacement among the weight > 0 samples (the authors draw with replacement). Early stop, as in the authors'
+code: minibatch k's loss L_k is computed first; once some L_k < ``loss_threshold`` (0.01, the issue's value;
+the authors' code uses 3.5) no further update is applied:
 
     done_k = done_{k-1} or L_k < threshold;   theta_k = theta_{k-1} - Adam(grad L_k)  if not done_k
                                               theta_k = theta_{k-1}                    otherwise.
 
 Under ``jit`` this is a fixed-length ``lax.scan`` whose ``done`` flag masks the updates (the remaining
 steps still compute their gradients). Minibatch k's key is ``fold_in(key, k)``, so a fit's first k
-minibatches do not depend on ``minibatches_per_fit``.
+minibatches do not depend on ``minibatches_per_fit``. Not reproduced: the authors' ``GeneralizingCheckpoint``,
+which reloads an older saved discriminator when a fit stops within its first 10 minibatches.
 """
 
 from __future__ import annotations
