@@ -8,8 +8,8 @@ An export directory holds three files, none of them pickled:
 ``reward.npz`` (absent when the run had no learned reward: dapg, npg on the env reward)
     the discriminator weights under flat keys ``<network>/<flax path>``, e.g. ``reward/params/fc0/kernel``
     (in, out) float32 and ``reward/params/fc0/bias`` (out,), ``shaping/...`` for the AIRL shaping
-    potential h (not part of the reward; it sees ``s[shaping_feature_indices]``), and the normaliser state ``normalizer/mean`` (mu) and
-    ``normalizer/second_moment`` (nu), () float32.
+    potential h (not part of the reward; it sees ``s[shaping_feature_indices]``), and the normaliser state
+    ``normalizer/mean`` (mu) and ``normalizer/second_moment`` (nu), () float32.
 ``spec.json``
     what is needed to use them: task, observation/action sizes, method, the architecture of the policy
     and of the reward model, the reward's feature indices (the mask) and normaliser mu / sigma, the

@@ -12,13 +12,13 @@ A preset only sets how big a run is; the method's own hyperparameters keep the d
 Sources cited below:
   [Orbik code] github.com/Jendker/inverse_rl_dexterous_hand, ``configs/default.yaml`` and
     ``configs/config/IRL.yaml``; its training loop is github.com/Jendker/mjrl ``mjrl/utils/train_agent.py``.
+  [findings] ../shared/notes/mjx-adroit-findings.md (MJX throughput measured on one H100).
 
 An iteration here is one policy (NPG) update on one batch of trajectories. The authors' IRL "steps" are
 outer iterations: outer iteration i runs n(i) = int(1 + 3 i / 150) policy updates (capped at 4,
 ``calculate_policy_update_count``), then one discriminator fit. Their 200 steps are thus 50 x (1 + 2 + 3 + 4)
 = 500 policy updates and 200 fits, which is what 500 iterations here run (``irl.fit.policy_updates_per_fit``
 counts fits the same way).
-  [findings] ../shared/notes/mjx-adroit-findings.md (MJX throughput measured on one H100).
 """
 
 from __future__ import annotations

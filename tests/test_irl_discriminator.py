@@ -134,7 +134,8 @@ def test_discriminator_loss_labels_expert_one_and_generator_zero():
 @pytest.mark.parametrize(
     "method, reward_form, kind, shapes",
     [
-        ("ours", "state_only", "airl_state_only", {"reward": [(2, 64), (64, 64), (64, 1)], "shaping": [(4, 48), (48, 48), (48, 1)]}),  # h: whole obs
+        # h sees the whole observation (4 dims), g the 2 task features
+        ("ours", "state_only", "airl_state_only", {"reward": [(2, 64), (64, 64), (64, 1)], "shaping": [(4, 48), (48, 48), (48, 1)]}),
         ("airl", "state_action", "airl_state_action", {"reward": [(4 + 1, 63), (63, 63), (63, 1)]}),
         ("gail", "state_only", "gail", {"reward": [(4 + 1, 32), (32, 32), (32, 1)]}),
     ],

@@ -90,19 +90,21 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
     for flag in ("--task", "--method", "--beta", "--omega", "--mask", "--seed", "--seeds", "--iterations",
                  "--num-envs", "--demos", "--out", "--resume", "--overwrite", "--checkpoint-every",
                  "--fixed-reward", "--sweep", "--preset", "--sweep-chunk", "--demo-weight", "--demo-weight-decay",
-                 "--bc-epochs", "--exploration-std", "--min-log-std", "--cg-start", "--cg-iterations", "--npg-step-size",
-                 "--discriminator-loss-threshold"):
+                 "--bc-epochs", "--exploration-std", "--min-log-std", "--cg-start", "--cg-iterations",
+                 "--npg-step-size", "--discriminator-loss-threshold", "--mask-shaping"):
         assert flag in text, flag
     # the defaults, with where they come from
     for fragment in ("Default 0.0 (authors' code, IRL.yaml normalization_lr)", "Default 0.2 (Orbik et al.",
                      "Default 123 (hand_dapg dapg.txt)", "ours (default; Orbik et al. 2021",
                      "Default assets/demos/<task>.npz", "Default runs/<task>-<method>-<YYYYmmdd-HHMMSS>",
-                     "200 trajectories/iteration and 500 iterations (IRL: the authors' 200 outer iterations", "paper on a GPU, else cpu-smoke",
+                     "200 trajectories/iteration and 500 iterations (IRL: the authors' 200 outer iterations",
+                     "paper on a GPU, else cpu-smoke",
                      "Default 0.1 (DAPG paper; the IRL authors' code", "Default 0.95 (DAPG paper",
                      "Default 5 (DAPG paper and hand_dapg dapg.txt bc_epochs",
                      "Default -3.0 (mjrl gaussian_mlp.py min_log_std", "Default 10 (mjrl npg_cg.py)",
                      "gradient (x0 = g, mjrl npg_cg.py; the default)", "Default 0.1 (DAPG paper)",
-                     "Default 0.01 (Orbik et al.); the authors' code stops at 3.5"):
+                     "Default 0.01 (Orbik et al.); the authors' code stops at 3.5",
+                     "Default off: h sees the whole observation, as in the authors' code"):
         assert fragment in text, fragment
     assert "point_mass" not in text and "sleep" not in text  # the test hooks stay hidden
 
@@ -195,6 +197,24 @@ def test_discriminator_loss_threshold_reaches_the_fit_and_old_configs_keep_its_d
         stored = runlog.config_to_json(default)
         del stored["discriminator_loss_threshold"]  # a config.json written before the flag existed
         assert run.RunOptions.from_json(stored) == default
+
+
+def test_mask_shaping_reaches_the_discriminator_and_old_irl_configs_read_as_masked():
+    parser = run.build_parser()
+    argv = ["--task", "hammer", "--method", "ours"]
+    default = run.resolve_options(parser.parse_args(argv), None, "cpu")
+    assert default.mask_shaping is None and run.train_config_of(default).irl.mask_shaping is False
+    given = run.resolve_options(parser.parse_args(argv + ["--mask-shaping"]), None, "cpu")
+    assert run.train_config_of(given).irl.mask_shaping is True
+    # An IRL config.json written before the entry existed masked h: it resumes as --mask-shaping...
+    stored = runlog.config_to_json(default)
+    del stored["mask_shaping"]
+    assert run.RunOptions.from_json(stored) == given
+    # ...and a dapg one, which has no discriminator, keeps the entry unset.
+    dapg = run.resolve_options(parser.parse_args(["--task", "hammer", "--method", "dapg"]), None, "cpu")
+    stored = runlog.config_to_json(dapg)
+    del stored["mask_shaping"]
+    assert run.RunOptions.from_json(stored) == dapg
 
 
 def test_eval_episodes_follow_the_preset_reach_the_config_and_old_configs_read_as_none():
@@ -315,6 +335,7 @@ BAD_INPUT = [
     ("negative npg step size", ["--task", "door", "--npg-step-size", "-0.1"], ["--npg-step-size", "must be > 0"]),
     ("discriminator loss threshold on dapg",
      ["--task", "door", "--method", "dapg", "--discriminator-loss-threshold", "3.5"], ["IRL methods, not dapg"]),
+    ("mask shaping on dapg", ["--task", "door", "--method", "dapg", "--mask-shaping"], ["IRL methods, not dapg"]),
     ("discriminator loss threshold 0", ["--task", "door", "--discriminator-loss-threshold", "0"],
      ["--discriminator-loss-threshold", "must be > 0"]),
     ("zero cg iterations", ["--task", "door", "--cg-iterations", "0"], ["--cg-iterations", "at least 1"]),

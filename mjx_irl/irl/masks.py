@@ -3,8 +3,8 @@
 The policy always sees the full observation; only the discriminator's reward network (g, f or the GAIL
 classifier) is fed ``obs[..., reward_feature_indices]``, and AIRL's shaping potential h (on ``obs`` and
 ``next_obs``) as well if ``IRLConfig.mask_shaping`` (the authors' code feeds h the whole observation).
-Masking off gives plain AIRL on the full observation. The indices are static Python ints, so the selection is a fixed
-gather that works under ``jit`` and ``vmap``.
+Masking off gives plain AIRL on the full observation. The indices are static Python ints, so the selection
+is a fixed gather that works under ``jit`` and ``vmap``.
 """
 
 from __future__ import annotations
