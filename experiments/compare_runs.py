@@ -8,12 +8,14 @@ ddof 0). Each run is labelled ``task/method`` from its ``config.json`` (``--labe
 contributes one curve per configuration, labelled ``<label>/<configuration>``. Writes:
 
 * ``DIR/curves.png``: success rate and original-reward return against iteration, one line per run (and, where
-  every run logged it, the learned reward's correlation with the original return over each batch's episodes);
+  every run learnt a reward and logged it, the learned reward's correlation with the original return over each
+  batch's episodes; a dapg or npg run's learned reward is the original one, so its correlation is 1);
 * ``DIR/table.md``: per run the seeds, iterations logged, final success and original return (mean +/- std over
   seeds of each seed's last iteration), the maximum original return (mean +/- std over seeds of each seed's best
   iteration, the statistic of the paper's Table I), and the first iteration at which the mean success over
   seeds reaches ``--target-success`` (the DAPG paper's 90 %); where every run logged mean-action episodes
-  (``--eval-episodes``), also their final success (``eval_success_rate``), plotted as well.
+  (``--eval-episodes``), also their final success (``eval_success_rate``, plotted as well) and the first iteration
+  at which its seed mean reaches the target.
 
 Existing outputs are kept unless ``--overwrite`` is given.
 """
@@ -27,11 +29,12 @@ import tempfile
 from pathlib import Path
 
 from mjx_irl import runlog
+from mjx_irl.irl.config import METHODS as IRL_METHODS
 from mjx_irl.run import load_run_config
 
 KEYS = ("success_rate", "return_original")
 EVAL_KEY = "eval_success_rate"  # runs since 2026-12-17 (eighth session) log it when --eval-episodes > 0
-CORRELATION_KEY = "return_learned_original_correlation"  # IRL runs since 2026-12-21 (nineteenth session)
+CORRELATION_KEY = "return_learned_original_correlation"  # every run since 2026-12-21 (nineteenth session)
 
 
 def run_label(run_dir: Path) -> str:
@@ -91,8 +94,10 @@ def main(argv: list[str] | None = None) -> int:
 
     evaluated = all(any(EVAL_KEY in row for row in rows) for rows in run_rows)
     keys = (*KEYS, EVAL_KEY) if evaluated else KEYS
-    # Plotted only, as it is logged: a learned reward's agreement with the task's, per iteration.
-    correlated = all(any(CORRELATION_KEY in row for row in rows) for rows in run_rows)
+    # Plotted only, as it is logged: a learned reward's agreement with the task's, per iteration; a flat 1 for
+    # runs that learnt none, so the panel appears only where every run did.
+    learnt_rewards = all(load_run_config(run_dir)[0].method in IRL_METHODS for run_dir in args.run_dirs)
+    correlated = learnt_rewards and all(any(CORRELATION_KEY in row for row in rows) for rows in run_rows)
     with tempfile.TemporaryDirectory() as folder:
         paths, names = relabelled_metrics(run_rows, labels, Path(folder))
         curves = runlog.plot_sweep(paths, png, (*keys, CORRELATION_KEY) if correlated else keys, title=args.title)
@@ -100,21 +105,24 @@ def main(argv: list[str] | None = None) -> int:
         best = {row["configuration"]: row
                 for row in runlog.summary_table(paths, Path(folder) / "best.csv", ["return_original"], score="max")}
     eval_header, eval_rule = (" final success, mean actions |", "---:|") if evaluated else ("", "")
+    eval_reached_header = f" first iteration at {args.target_success:.0%}, mean actions |" if evaluated else ""
     lines = [
         f"| run | seeds | iterations | final success |{eval_header} final original return | max original return | "
-        f"first iteration at {args.target_success:.0%} success |",
-        f"|---|---:|---:|---:|{eval_rule}---:|---:|---:|",
+        f"first iteration at {args.target_success:.0%} success |{eval_reached_header}",
+        f"|---|---:|---:|---:|{eval_rule}---:|---:|---:|{eval_rule}",
     ]
     for label in names:
         last, top, success = final[label], best[label], curves["success_rate"][label]
         iterations = int(success.iterations[-1]) + 1
         reached = first_iteration_reaching(success, args.target_success)
         eval_cell = f" {last[EVAL_KEY + '_mean']:.3f} ± {last[EVAL_KEY + '_std']:.3f} |" if evaluated else ""
+        eval_reached = first_iteration_reaching(curves[EVAL_KEY][label], args.target_success) if evaluated else None
+        eval_reached_cell = f" {eval_reached if eval_reached is not None else 'not reached'} |" if evaluated else ""
         lines.append(
             f"| {label} | {last['n_seeds']} | {iterations} | {last['success_rate_mean']:.3f} ± "
             f"{last['success_rate_std']:.3f} |{eval_cell} {last['return_original_mean']:.1f} ± {last['return_original_std']:.1f} "
             f"| {top['return_original_mean']:.1f} ± {top['return_original_std']:.1f} | "
-            f"{reached if reached is not None else 'not reached'} |")
+            f"{reached if reached is not None else 'not reached'} |{eval_reached_cell}")
     table_md.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
     print(f"wrote {png} and {table_md}")

@@ -13,7 +13,8 @@ import compare_runs  # noqa: E402
 
 def _run_dir(path: Path, method: str, success: np.ndarray, returns: np.ndarray,
              eval_success: np.ndarray | None) -> Path:
-    """A run of ``success.shape[0]`` seeds and ``success.shape[1]`` iterations with these metrics."""
+    """A run of ``success.shape[0]`` seeds and ``success.shape[1]`` iterations with these metrics (and the
+    learned reward's correlation with the original return, which every run logs)."""
     seeds, iterations = success.shape
     run_dir = runlog.prepare_run_dir(path)
     options = run.RunOptions(task="relocate", method=method, preset="paper", iterations=iterations, num_envs=200,
@@ -22,7 +23,8 @@ def _run_dir(path: Path, method: str, success: np.ndarray, returns: np.ndarray,
                                                members=run.members_of(options), chunk_size=seeds))
     with runlog.MetricsWriter(run_dir, tensorboard=False) as writer:
         for t in range(iterations):
-            metrics = {"success_rate": success[:, t], "return_original": returns[:, t]}
+            metrics = {"success_rate": success[:, t], "return_original": returns[:, t],
+                       compare_runs.CORRELATION_KEY: np.ones(seeds)}
             if eval_success is not None:
                 metrics["eval_success_rate"] = eval_success[:, t]
             writer.write_batch(t, metrics, [{"config": "default", "seed": s} for s in range(seeds)])
@@ -34,7 +36,8 @@ def test_the_table_reports_final_and_best_values_and_the_mean_action_column_when
     success = rng.random((2, 3, 4)) * 0.5  # (runs, seeds, iterations)
     success[0, :, 2:] = 0.95  # run 0's seed mean first reaches 0.9 at its third iteration
     returns = rng.normal(size=(2, 3, 4)) * 10
-    eval_success = rng.random((2, 3, 4))
+    eval_success = rng.random((2, 3, 4)) * 0.5
+    eval_success[1, :, 1:] = 0.92  # run 1's mean-action seed mean first reaches 0.9 at its second iteration
     dirs = [_run_dir(tmp_path / f"r{i}", "dapg", success[i], returns[i], eval_success[i]) for i in range(2)]
     out = tmp_path / "cmp"
     assert compare_runs.main([*map(str, dirs), "--out", str(out), "--label", "a", "--label", "b"]) == 0
@@ -50,6 +53,7 @@ def test_the_table_reports_final_and_best_values_and_the_mean_action_column_when
         assert cells[5] == f"{returns[i, :, -1].mean():.1f} ± {returns[i, :, -1].std():.1f}"
         assert cells[6] == f"{best.mean():.1f} ± {best.std():.1f}"
         assert cells[7] == ("3" if i == 0 else "not reached")
+        assert cells[8] == ("not reached" if i == 0 else "2")
 
     # A run without mean-action episodes (before --eval-episodes, or 0 of them): no such column for any run.
     dirs[1] = _run_dir(tmp_path / "old", "dapg", success[1], returns[1], None)
@@ -57,4 +61,26 @@ def test_the_table_reports_final_and_best_values_and_the_mean_action_column_when
                               "--overwrite"]) == 0
     lines = (out / "table.md").read_text(encoding="utf-8").splitlines()
     assert "mean actions" not in lines[0] and len(lines[2].strip("|").split("|")) == 7
+    capsys.readouterr()
+
+
+def _panel_rows(png: Path) -> int:
+    """Rows of panels in a curves.png: plot_sweep lays out 3 columns of 4.5 x 3.2 inches each."""
+    from PIL import Image
+
+    width, height = Image.open(png).size
+    return round(height / (3.2 / 4.5 * width / 3))
+
+
+def test_the_correlation_panel_appears_only_where_every_run_learnt_a_reward(tmp_path, capsys):
+    rng = np.random.default_rng(1)
+    success, returns = rng.random((3, 4)), rng.normal(size=(3, 4))
+    dapg = _run_dir(tmp_path / "dapg", "dapg", success, returns, rng.random((3, 4)))
+    ours = _run_dir(tmp_path / "ours", "ours", success, returns, rng.random((3, 4)))
+    airl = _run_dir(tmp_path / "airl", "airl", success, returns, rng.random((3, 4)))
+    # 3 panels (success, return, mean-action success) fit one row; the correlation makes a fourth, a second row.
+    for runs, panels in (([dapg, ours], 3), ([ours, airl], 4)):
+        out = tmp_path / f"cmp-{panels}"
+        assert compare_runs.main([*map(str, runs), "--out", str(out)]) == 0
+        assert _panel_rows(out / "curves.png") == (1 if panels == 3 else 2)
     capsys.readouterr()
