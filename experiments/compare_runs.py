@@ -37,9 +37,10 @@ EVAL_KEY = "eval_success_rate"  # runs since 2026-12-17 (eighth session) log it 
 CORRELATION_KEY = "return_learned_original_correlation"  # every run since 2026-12-21 (nineteenth session)
 
 
-def run_label(run_dir: Path) -> str:
-    options, _ = load_run_config(run_dir)
-    return f"{options.task}/{options.method}"
+def reached_cell(curve: runlog.CurveStats, target: float) -> str:
+    """The table's "first iteration at target" cell of a curve."""
+    reached = first_iteration_reaching(curve, target)
+    return "not reached" if reached is None else str(reached)
 
 
 def relabelled_metrics(run_rows: list[list[dict]], labels: list[str], folder: Path) -> tuple[list[Path], list[str]]:
@@ -75,14 +76,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--title")
     parser.add_argument("--overwrite", action="store_true", help="replace curves.png and table.md in --out")
     args = parser.parse_args(argv)
-    run_rows = []
+    run_rows, run_options = [], []
     for run_dir in args.run_dirs:
         if not (run_dir / "config.json").is_file() or not (run_dir / "metrics.jsonl").is_file():
             parser.exit(2, f"error: {run_dir} is not a run directory (no config.json or metrics.jsonl)\n")
         run_rows.append(runlog.read_metrics(run_dir / "metrics.jsonl"))
         if not run_rows[-1]:
             parser.exit(2, f"error: {run_dir} has no iteration in its metrics.jsonl yet\n")
-    labels = args.label or [run_label(run_dir) for run_dir in args.run_dirs]
+        run_options.append(load_run_config(run_dir)[0])
+    labels = args.label or [f"{options.task}/{options.method}" for options in run_options]
     if len(labels) != len(args.run_dirs):
         parser.exit(2, f"error: {len(labels)} --label for {len(args.run_dirs)} runs\n")
     if len(set(labels)) != len(labels):
@@ -96,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     keys = (*KEYS, EVAL_KEY) if evaluated else KEYS
     # Plotted only, as it is logged: a learned reward's agreement with the task's, per iteration; a flat 1 for
     # runs that learnt none, so the panel appears only where every run did.
-    learnt_rewards = all(load_run_config(run_dir)[0].method in IRL_METHODS for run_dir in args.run_dirs)
+    learnt_rewards = all(options.method in IRL_METHODS for options in run_options)
     correlated = learnt_rewards and all(any(CORRELATION_KEY in row for row in rows) for rows in run_rows)
     with tempfile.TemporaryDirectory() as folder:
         paths, names = relabelled_metrics(run_rows, labels, Path(folder))
@@ -114,15 +116,15 @@ def main(argv: list[str] | None = None) -> int:
     for label in names:
         last, top, success = final[label], best[label], curves["success_rate"][label]
         iterations = int(success.iterations[-1]) + 1
-        reached = first_iteration_reaching(success, args.target_success)
-        eval_cell = f" {last[EVAL_KEY + '_mean']:.3f} ± {last[EVAL_KEY + '_std']:.3f} |" if evaluated else ""
-        eval_reached = first_iteration_reaching(curves[EVAL_KEY][label], args.target_success) if evaluated else None
-        eval_reached_cell = f" {eval_reached if eval_reached is not None else 'not reached'} |" if evaluated else ""
+        eval_cell = eval_reached_cell = ""
+        if evaluated:
+            eval_cell = f" {last[EVAL_KEY + '_mean']:.3f} ± {last[EVAL_KEY + '_std']:.3f} |"
+            eval_reached_cell = f" {reached_cell(curves[EVAL_KEY][label], args.target_success)} |"
         lines.append(
             f"| {label} | {last['n_seeds']} | {iterations} | {last['success_rate_mean']:.3f} ± "
             f"{last['success_rate_std']:.3f} |{eval_cell} {last['return_original_mean']:.1f} ± {last['return_original_std']:.1f} "
             f"| {top['return_original_mean']:.1f} ± {top['return_original_std']:.1f} | "
-            f"{reached if reached is not None else 'not reached'} |{eval_reached_cell}")
+            f"{reached_cell(success, args.target_success)} |{eval_reached_cell}")
     table_md.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
     print(f"wrote {png} and {table_md}")

@@ -79,8 +79,8 @@ def test_the_correlation_panel_appears_only_where_every_run_learnt_a_reward(tmp_
     ours = _run_dir(tmp_path / "ours", "ours", success, returns, rng.random((3, 4)))
     airl = _run_dir(tmp_path / "airl", "airl", success, returns, rng.random((3, 4)))
     # 3 panels (success, return, mean-action success) fit one row; the correlation makes a fourth, a second row.
-    for runs, panels in (([dapg, ours], 3), ([ours, airl], 4)):
-        out = tmp_path / f"cmp-{panels}"
+    for runs, panel_rows in (([dapg, ours], 1), ([ours, airl], 2)):
+        out = tmp_path / f"cmp-{panel_rows}"
         assert compare_runs.main([*map(str, runs), "--out", str(out)]) == 0
-        assert _panel_rows(out / "curves.png") == (1 if panels == 3 else 2)
+        assert _panel_rows(out / "curves.png") == panel_rows
     capsys.readouterr()
