@@ -37,6 +37,11 @@ VARIANTS = {
     "contact cap 16": {"max_contact_points": 16},
     "ls_iterations=12": {"ls_iterations": 12},  # the default until 2026-12-15 (6 now: RESULTS.md)
     "ls_iterations=4": {"ls_iterations": 4},  # matched 12 within 6e-8 in short CPU rollouts (RESULTS.md)
+    # one Newton iteration less per physics step: at 3 the released hammer and door experts and our relocate policy
+    # keep their MJX success, our pen policy drops from 84 % to 68 % (2 loses the experts, 1 diverges: RESULTS.md,
+    # "Small batches"); these tell how the small-batch time scales with the solver loop
+    "solver_iterations=3": {"solver_iterations": 3},
+    "solver_iterations=2": {"solver_iterations": 2},
     "no hand self-collisions": {"hand_self_collisions": False},
     # the candidate noslip stand-in (RESULTS.md, door transfer); its self-collisions are condim 3
     "elliptic cones": {"cone": "elliptic"},

@@ -2,7 +2,7 @@
 
     python experiments/transfer.py --task hammer --policy ../shared/reference/dapg_policies/hammer.npz \
         [--episodes 50] [--backends mujoco,mjx] [--reference-option noslip_iterations=0] [--reference-model ours] \
-        [--json results.json]
+        [--sim solver_iterations=1] [--json results.json]
 
 The test that matters for the env port: a policy that solves a task in the reference env should solve it in ours
 at a similar rate (issue: target >= 90 % for the released DAPG hammer and door experts, which succeed 50/50 in the
@@ -11,16 +11,19 @@ reference). Prints one line per backend and, with --json, writes both results. `
 the MJX-trained door policy's gap is mostly the reference's noslip solver, which MJX lacks). ``--reference-model``
 makes the reference env simulate another model in CPU MuJoCo (``planner_fidelity.MODELS``; ``ours``: our edited
 model, with the reference's solver iterations unless ``--reference-option`` sets them), to tell the model edits'
-share of a gap from MJX's own.
+share of a gap from MJX's own. ``--sim NAME=VALUE`` (repeatable) sets a field of the MJX env's ``SimConfig``, to
+judge a faster solver setting by whether the policy still succeeds there.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
+from mjx_irl.envs import SimConfig
 from mjx_irl.evaluate import evaluate_mjx, evaluate_reference
 from planner_fidelity import MODELS, model_factory  # experiments/planner_fidelity.py
 
@@ -36,8 +39,14 @@ def main() -> None:
                         help="set the reference model's opt.NAME to VALUE (repeatable), e.g. noslip_iterations=0")
     parser.add_argument("--reference-model", default="reference", choices=MODELS,
                         help="the model the mujoco backend simulates (default: reference, the shipped one)")
+    parser.add_argument("--sim", action="append", default=[], metavar="NAME=VALUE",
+                        help="set the MJX env's SimConfig.NAME to VALUE (repeatable), e.g. solver_iterations=1")
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args()
+    try:
+        sim = sim_config(args.sim)
+    except ValueError as error:
+        parser.error(str(error))
     options = {}
     for item in args.reference_option:
         name, _, value = item.partition("=")
@@ -61,7 +70,8 @@ def main() -> None:
             result["reference_options"] = options
             result["reference_model"] = args.reference_model
         else:
-            result = evaluate_mjx(args.task, args.policy, args.episodes, args.seed)
+            result = evaluate_mjx(args.task, args.policy, args.episodes, args.seed, sim=sim)
+            result["sim"] = dataclasses.asdict(sim)
         result["policy"] = str(args.policy)
         results.append(result)
         print(f"{args.task:9s} {backend:7s} episodes {result['episodes']:4d}  success {result['success_rate']:6.1%}  "
@@ -71,6 +81,25 @@ def main() -> None:
               flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
+
+
+def sim_config(items: list[str]) -> SimConfig:
+    """``SimConfig`` with the ``NAME=VALUE`` items set, each VALUE read as the type of that field's default."""
+    defaults = SimConfig()
+    fields = {f.name for f in dataclasses.fields(SimConfig)}
+    changes = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        if name not in fields:
+            raise ValueError(f"--sim {item!r}: unknown field {name!r} (fields: {', '.join(sorted(fields))})")
+        kind = type(getattr(defaults, name))
+        booleans = {"true": True, "1": True, "false": False, "0": False}
+        try:
+            changes[name] = booleans[value.lower()] if kind is bool else kind(value)
+        except (KeyError, ValueError):
+            expected = {bool: "true or false", int: "an integer", float: "a number"}.get(kind, kind.__name__)
+            raise ValueError(f"--sim {item!r}: {name} takes {expected}") from None
+    return dataclasses.replace(defaults, **changes)
 
 
 if __name__ == "__main__":

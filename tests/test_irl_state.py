@@ -104,3 +104,37 @@ def test_update_irl_without_noise_leaves_the_buffer_alone():
         policy_next_obs, log_prob_fn))(state)
     assert int(new_state.noise_buffer.iterations_recorded) == 0 and float(metrics["num_noise_samples"]) == 0.0
     assert float(metrics["noise_accuracy"]) == 0.0 and int(metrics["num_updates"]) == 2
+
+
+
+@pytest.mark.parametrize("mask, method", [(True, "ours-no-noise"), (False, "airl")])
+def test_ours_at_a_traced_omega_of_zero_is_the_method_without_noise_bit_for_bit(mask, method):
+    # Why it matters: an omega sweep {0, 0.2} of `ours` (with or without the mask) then trains ours-no-noise (or
+    # airl) as its omega-0 member, so one vmapped program covers two rows of the paper's Table I. The noise stage
+    # still runs at omega 0 (zero-weight samples, its own keys), and must change nothing else.
+    sizes = dict(reward_hidden_sizes=(8,), shaping_hidden_sizes=(8,), minibatches_per_fit=3, expert_minibatch_size=8,
+                 policy_minibatch_size=8)
+    expert, policy_obs, policy_action, policy_next_obs = make_data(jax.random.PRNGKey(1))
+
+    def fit(config, omega):
+        spec = make_discriminator(config, OBS_SIZE, TASK_FEATURES)
+        state = init_irl_state(config, spec, jax.random.PRNGKey(0), OBS_SIZE, ACTION_SIZE, HORIZON)
+        hyperparams = IRLHyperparams(reward_norm_step=jnp.float32(0.5), noise_sample_ratio=jnp.float32(omega))
+        return jax.jit(lambda s: update_irl(config, spec, hyperparams, s, jax.random.PRNGKey(2), expert, policy_obs,
+                                            policy_action, policy_next_obs, log_prob_fn))(state)
+
+    ours = IRLConfig(use_feature_mask=mask, **sizes)
+    ours_state, ours_metrics = fit(ours, 0.0)
+    other_state, other_metrics = fit(IRLConfig.for_method(method, **sizes), 0.0)
+    assert ours_state.noise_buffer.iterations_recorded == 1 and other_state.noise_buffer.iterations_recorded == 0
+    for ours_leaf, other_leaf in zip(jax.tree.leaves(ours_state.discriminator_params),
+                                     jax.tree.leaves(other_state.discriminator_params), strict=True):
+        np.testing.assert_array_equal(ours_leaf, other_leaf)
+    np.testing.assert_array_equal(ours_state.reward_normalizer.mean, other_state.reward_normalizer.mean)
+    assert {k: float(v) for k, v in ours_metrics.items()} == {k: float(v) for k, v in other_metrics.items()}
+    assert int(ours_metrics["num_updates"]) == 3
+    # At omega 0.2 the same fit differs, so the equality above is not vacuous.
+    noisy_state, noisy_metrics = fit(ours, 0.2)
+    assert float(noisy_metrics["num_noise_samples"]) == 6.0
+    assert not np.array_equal(jax.tree.leaves(noisy_state.discriminator_params)[0],
+                              jax.tree.leaves(other_state.discriminator_params)[0])
