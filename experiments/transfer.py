@@ -87,13 +87,13 @@ def sim_config(items: list[str]) -> SimConfig:
     """``SimConfig`` with the ``NAME=VALUE`` items set, each VALUE read as the type of that field's default."""
     defaults = SimConfig()
     fields = {f.name for f in dataclasses.fields(SimConfig)}
+    booleans = {"true": True, "1": True, "false": False, "0": False}
     changes = {}
     for item in items:
         name, _, value = item.partition("=")
         if name not in fields:
             raise ValueError(f"--sim {item!r}: unknown field {name!r} (fields: {', '.join(sorted(fields))})")
         kind = type(getattr(defaults, name))
-        booleans = {"true": True, "1": True, "false": False, "0": False}
         try:
             changes[name] = booleans[value.lower()] if kind is bool else kind(value)
         except (KeyError, ValueError):

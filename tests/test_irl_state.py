@@ -106,7 +106,6 @@ def test_update_irl_without_noise_leaves_the_buffer_alone():
     assert float(metrics["noise_accuracy"]) == 0.0 and int(metrics["num_updates"]) == 2
 
 
-
 @pytest.mark.parametrize("mask, method", [(True, "ours-no-noise"), (False, "airl")])
 def test_ours_at_a_traced_omega_of_zero_is_the_method_without_noise_bit_for_bit(mask, method):
     # Why it matters: an omega sweep {0, 0.2} of `ours` (with or without the mask) then trains ours-no-noise (or
