@@ -26,7 +26,7 @@ import time
 
 import jax
 
-from bench_env import VARIANTS, Job, compile_job  # experiments/bench_env.py
+from bench_env import VARIANTS, Job, compile_job, time_job  # experiments/bench_env.py
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.envs import SimConfig
 from report import finish_report, git_commit  # experiments/report.py
@@ -94,12 +94,7 @@ def main() -> None:
 
     sim = dataclasses.replace(SimConfig(), **VARIANTS[args.variant]) if args.variant else SimConfig()
     job = compile_job(Job(args.task, args.batch, args.variant or "default", sim), args.steps)
-    jax.block_until_ready(job.compiled(jax.random.PRNGKey(0)))  # warm-up run
-    untraced = []
-    for r in range(args.repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(job.compiled(jax.random.PRNGKey(r + 1)))
-        untraced.append(time.perf_counter() - start)
+    untraced = time_job(job, args.steps, args.repeats)  # warms up, then bench_env's figure for this program
     trace_dir = args.trace_dir or tempfile.mkdtemp(prefix="profile_env_step_")
     start = time.perf_counter()
     with jax.profiler.trace(trace_dir):
@@ -113,8 +108,8 @@ def main() -> None:
     lines = [f"### One env step traced — {args.task}, {args.batch} envs, setting {job.setting}, "
              f"{jax.devices()[0].device_kind}, {datetime.date.today()}, commit {git_commit()}"
              + (f", XLA_FLAGS={flags}" if flags else ""), "",
-             f"Wall time per env step: {min(untraced) / args.steps * 1e3:.2f} ms untraced (fastest of "
-             f"{args.repeats} runs of {args.steps} steps: {args.batch * args.steps / min(untraced):,.0f} env steps/s), "
+             f"Wall time per env step: {args.batch / untraced['steps_per_s'] * 1e3:.2f} ms untraced (median of "
+             f"{args.repeats} runs of {args.steps} steps, as bench_env.py: {untraced['steps_per_s']:,.0f} env steps/s), "
              f"{traced / env_steps * 1e3:.2f} ms under the profiler. Compile {job.compile_s:.0f} s. Trace: {path}", ""]
     lines += summarise_trace(path, env_steps, args.top)
     finish_report(lines, args.out)
