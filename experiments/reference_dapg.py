@@ -305,7 +305,8 @@ def main(argv: list[str] | None = None) -> int:
                         write_run_export(run_dir.path / "exports" / f"export_{done:04d}", state, config, options,
                                          env, run_dir, done, args.model)
                 evaluation_text = (f" eval {metrics['eval_success_rate']:.2f}" if evaluation_episodes else "")
-                reward_text = (f"  disc loss {metrics['discriminator_loss']:.3f}  learned-original r "
+                reward_text = (f"  disc loss {metrics['discriminator_loss']:.3f} "
+                               f"({metrics['discriminator_updates']:.0f} updates)  learned-original r "
                                f"{metrics['return_learned_original_correlation']:+.2f}" if config.is_irl else "")
                 print(f"iteration {iteration:4d}  success {metrics['success_rate']:.2f}{evaluation_text}  return "
                       f"{metrics['return_original']:9.1f}{reward_text}  kl {metrics['policy_kl']:.4f}  "

@@ -92,8 +92,9 @@ PLOT_KEYS = (
     "policy_kl",
     "value_loss",
 )
+# disc_updates: a fit whose first minibatch is already under the stop makes none, and the reward stays as it was
 PROGRESS_KEYS = {"success": SUCCESS_KEY, "eval_success": EVAL_SUCCESS_KEY, "return": RETURN_KEY,
-                 "disc_loss": "discriminator_loss"}
+                 "disc_loss": "discriminator_loss", "disc_updates": "discriminator_updates"}
 RL_PROGRESS_KEYS = {"success": SUCCESS_KEY, "eval_success": EVAL_SUCCESS_KEY, "return": RETURN_KEY,
                     "kl": "policy_kl"}  # dapg/npg: no discriminator
 # Iteration counters the trainer reports; the metrics files have their own ``iteration`` column.
@@ -302,7 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
     add("--discriminator-loss-threshold", type=_discriminator_loss_threshold, metavar="LOSS",
         help=f"IRL methods: a discriminator fit stops at the first minibatch whose loss is below LOSS (> 0). "
              f"Default {irl.loss_threshold} (Orbik et al.); the authors' code stops at 3.5 (AIRL.fit's "
-             "minimal_loss default, which their IRL.fit_irl does not override)")
+             "minimal_loss default, which their IRL.fit_irl does not override; it is on AIRL's loss scale: "
+             "GAIL's cross-entropy starts near 0.69, so at 3.5 a gail fit never updates)")
     add("--mask", action=argparse.BooleanOptionalAction,
         help="feed the reward model only the task features of the observation (Orbik et al.). Default: on for "
              "ours and ours-no-noise, off for airl and gail")

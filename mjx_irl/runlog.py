@@ -488,8 +488,8 @@ def plot_sweep(
     drawn = {}
     for axis, key in zip(axes, keys):
         drawn[key] = curves = aggregate_curves(rows, key, group_by=group_by, ddof=ddof)
-        for group, stats in curves.items():
-            (line,) = axis.plot(stats.iterations, stats.mean, label=group, linewidth=1.2)
+        for (group, stats), color in zip(curves.items(), line_colors(len(curves))):
+            (line,) = axis.plot(stats.iterations, stats.mean, label=group, linewidth=1.2, color=color)
             if stats.count.max() > 1:
                 axis.fill_between(
                     stats.iterations, stats.mean - stats.std, stats.mean + stats.std, color=line.get_color(), alpha=0.2
@@ -507,6 +507,18 @@ def plot_sweep(
         figure.suptitle(title)
     save_figure_atomically(figure, Path(out_png))
     return drawn
+
+
+def line_colors(count: int) -> list:
+    """Colours for ``count`` lines of one panel: matplotlib's default cycle (``None``) up to 10 lines, beyond that
+    the 20 of ``tab20``, since the default cycle repeats after 10 and would give two configurations one colour
+    (repeating only beyond 20)."""
+    if count <= 10:
+        return [None] * count
+    import matplotlib
+
+    palette = matplotlib.colormaps["tab20"].colors
+    return [palette[index % len(palette)] for index in range(count)]
 
 
 def plot_curves(

@@ -325,6 +325,18 @@ def test_plot_sweep_and_curves_write_pngs(tmp_path):
     assert imread(single / "curves.png").shape[:2] == (320, 450)
 
 
+def test_line_colors_distinct_beyond_the_default_cycle():
+    import matplotlib
+
+    default_cycle = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    assert len(default_cycle) == 10  # why line_colors exists: an 11th line would repeat the first colour
+    assert runlog.line_colors(10) == [None] * 10
+    for count in (11, 12, 20):
+        colors = runlog.line_colors(count)
+        assert len(colors) == count and len(set(colors)) == count
+    assert len(set(runlog.line_colors(21))) == 20  # tab20 has 20: the 21st line repeats the first
+
+
 def test_summary_table_mean_std_over_seeds(tmp_path):
     run_dir = runlog.prepare_run_dir(tmp_path / "run")
     configs, success, loss = _write_sweep(run_dir)
