@@ -92,6 +92,18 @@ PLOT_KEYS = (
     "policy_kl",
     "value_loss",
 )
+# dapg and npg runs log these too (the discriminator's as zeros, the learned reward as the original one): as panels
+# of their plots they would only show constants.
+IRL_PLOT_KEYS = frozenset({
+    "return_learned",
+    "return_learned_original_correlation",
+    "discriminator_loss",
+    "discriminator_accuracy_expert",
+    "discriminator_accuracy_policy",
+    "discriminator_accuracy_noise",
+    "reward_norm_mean",
+    "reward_norm_std",
+})
 # disc_updates: a fit whose first minibatch is already under the stop makes none, and the reward stays as it was
 PROGRESS_KEYS = {"success": SUCCESS_KEY, "eval_success": EVAL_SUCCESS_KEY, "return": RETURN_KEY,
                  "disc_loss": "discriminator_loss", "disc_updates": "discriminator_updates"}
@@ -837,6 +849,13 @@ def _final_rows(run_dir: runlog.RunDir) -> list[dict[str, Any]]:
     return [row for row in rows if row["iteration"] == last]
 
 
+def plot_keys(rows: Sequence[dict[str, Any]], is_irl: bool) -> list[str]:
+    """The panels of a run's plots: the ``PLOT_KEYS`` its metrics rows hold, less ``IRL_PLOT_KEYS`` for a run that
+    learns no reward."""
+    return [key for key in PLOT_KEYS
+            if any(key in row for row in rows) and (is_irl or key not in IRL_PLOT_KEYS)]
+
+
 def write_plots(run_dir: runlog.RunDir, config: RunConfig) -> list[dict[str, Any]] | None:
     """Learning curves (``plots/curves.png``); for sweeps also ``plots/sweep.png`` and the summary table.
 
@@ -844,7 +863,7 @@ def write_plots(run_dir: runlog.RunDir, config: RunConfig) -> list[dict[str, Any
       the summary table (``runlog.summary_table``) for sweeps, else None.
     """
     rows = runlog.read_metrics(run_dir.metrics_jsonl)
-    keys = [key for key in PLOT_KEYS if any(key in row for row in rows)]
+    keys = plot_keys(rows, config.train.is_irl)
     if not rows or not keys:
         return None
     title = f"{config.options.task} / {config.options.method}"

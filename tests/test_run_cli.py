@@ -238,6 +238,15 @@ def test_eval_episodes_are_logged_plotted_and_reported(tmp_path, pm_demos, capsy
     rows = runlog.read_metrics(out / "metrics.jsonl")
     assert all(0.0 <= row["eval_success_rate"] <= 1.0 and math.isfinite(row["eval_return_original"]) for row in rows)
     assert "with mean actions" in stdout and (out / "plots" / "curves.png").is_file()
+    # A dapg run logs the IRL metrics too (zeros, and the original reward as the learned one); its plot leaves them
+    # out: 6 panels, 2 rows of 3 (it drew 14 in 5 rows before).
+    assert "discriminator_loss" in rows[0] and "discriminator_loss" in run.plot_keys(rows, is_irl=True)
+    assert run.plot_keys(rows, is_irl=False) == [run.SUCCESS_KEY, run.EVAL_SUCCESS_KEY, run.RETURN_KEY,
+                                                 run.EVAL_RETURN_KEY, "policy_kl", "value_loss"]
+    from matplotlib.image import imread
+
+    height, width = imread(out / "plots" / "curves.png").shape[:2]
+    assert round(height / width * (3 * 4.5) / 3.2) == 2
 
 
 # --------------------------------------------------------------------------------------------------
