@@ -76,25 +76,9 @@ SUCCESS_KEY = "success_rate"
 RETURN_KEY = "return_original"
 EVAL_SUCCESS_KEY = "eval_success_rate"  # of the mean-action episodes (--eval-episodes)
 EVAL_RETURN_KEY = "eval_return_original"
-PLOT_KEYS = (
-    SUCCESS_KEY,
-    EVAL_SUCCESS_KEY,
-    RETURN_KEY,
-    EVAL_RETURN_KEY,
-    "return_learned",
-    "return_learned_original_correlation",
-    "discriminator_loss",
-    "discriminator_accuracy_expert",
-    "discriminator_accuracy_policy",
-    "discriminator_accuracy_noise",
-    "reward_norm_mean",
-    "reward_norm_std",
-    "policy_kl",
-    "value_loss",
-)
 # dapg and npg runs log these too (the discriminator's as zeros, the learned reward as the original one): as panels
 # of their plots they would only show constants.
-IRL_PLOT_KEYS = frozenset({
+IRL_PLOT_KEYS = (
     "return_learned",
     "return_learned_original_correlation",
     "discriminator_loss",
@@ -103,7 +87,8 @@ IRL_PLOT_KEYS = frozenset({
     "discriminator_accuracy_noise",
     "reward_norm_mean",
     "reward_norm_std",
-})
+)
+PLOT_KEYS = (SUCCESS_KEY, EVAL_SUCCESS_KEY, RETURN_KEY, EVAL_RETURN_KEY, *IRL_PLOT_KEYS, "policy_kl", "value_loss")
 # disc_updates: a fit whose first minibatch is already under the stop makes none, and the reward stays as it was
 PROGRESS_KEYS = {"success": SUCCESS_KEY, "eval_success": EVAL_SUCCESS_KEY, "return": RETURN_KEY,
                  "disc_loss": "discriminator_loss", "disc_updates": "discriminator_updates"}
