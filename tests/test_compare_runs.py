@@ -4,6 +4,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from mjx_irl import run, runlog
 
@@ -12,13 +13,14 @@ import compare_runs  # noqa: E402
 
 
 def _run_dir(path: Path, method: str, success: np.ndarray, returns: np.ndarray,
-             eval_success: np.ndarray | None) -> Path:
-    """A run of ``success.shape[0]`` seeds and ``success.shape[1]`` iterations with these metrics (and the
-    learned reward's correlation with the original return, which every run logs)."""
+             eval_success: np.ndarray | None, first_seed: int = 0) -> Path:
+    """A run of ``success.shape[0]`` seeds (from ``first_seed``) and ``success.shape[1]`` iterations with these
+    metrics (and the learned reward's correlation with the original return, which every run logs)."""
     seeds, iterations = success.shape
     run_dir = runlog.prepare_run_dir(path)
+    seed_values = tuple(range(first_seed, first_seed + seeds))
     options = run.RunOptions(task="relocate", method=method, preset="paper", iterations=iterations, num_envs=200,
-                             checkpoint_every=5, seeds=tuple(range(seeds)))
+                             checkpoint_every=5, seeds=seed_values)
     runlog.write_config(run_dir, run.RunConfig(options=options, train=run.train_config_of(options),
                                                members=run.members_of(options), chunk_size=seeds))
     with runlog.MetricsWriter(run_dir, tensorboard=False) as writer:
@@ -27,7 +29,7 @@ def _run_dir(path: Path, method: str, success: np.ndarray, returns: np.ndarray,
                        compare_runs.CORRELATION_KEY: np.ones(seeds)}
             if eval_success is not None:
                 metrics["eval_success_rate"] = eval_success[:, t]
-            writer.write_batch(t, metrics, [{"config": "default", "seed": s} for s in range(seeds)])
+            writer.write_batch(t, metrics, [{"config": "default", "seed": s} for s in seed_values])
     return run_dir.path
 
 
@@ -84,3 +86,40 @@ def test_the_correlation_panel_appears_only_where_every_run_learnt_a_reward(tmp_
         assert compare_runs.main([*map(str, runs), "--out", str(out)]) == 0
         assert _panel_rows(out / "curves.png") == panel_rows
     capsys.readouterr()
+
+
+def test_runs_given_one_label_are_one_configurations_seeds_and_its_curve_stops_where_the_shortest_does(
+        tmp_path, capsys):
+    rng = np.random.default_rng(3)
+    lengths = (6, 6, 3)  # three separately run seeds of airl, the last stopped after 3 iterations
+    success = [rng.random((1, n)) * 0.5 for n in lengths]
+    for seed in (0, 1):
+        success[seed][0, 4] = 1.0  # past seed 2's end the two seeds still running reach 90 %, all three never do
+    returns = [rng.normal(size=(1, n)) * 10 for n in lengths]
+    dirs = [_run_dir(tmp_path / f"airl-s{seed}", "airl", success[seed], returns[seed], None, first_seed=seed)
+            for seed in range(3)]
+    dirs.append(_run_dir(tmp_path / "gail", "gail", rng.random((2, 6)), rng.normal(size=(2, 6)), None))
+    out = tmp_path / "cmp"
+    labels = ["--label", "airl"] * 3 + ["--label", "gail"]
+    assert compare_runs.main([*map(str, dirs), "--out", str(out), *labels]) == 0
+    lines = (out / "table.md").read_text(encoding="utf-8").splitlines()
+    assert len(lines) == 4  # header, rule, one row per label
+    cells = [cell.strip() for cell in lines[2].strip("|").split("|")]
+    final = np.array([s[0, -1] for s in success])  # each seed's own last iteration
+    final_return = np.array([r[0, -1] for r in returns])
+    best = np.array([r[0].max() for r in returns])
+    assert cells == ["airl", "3", "3-6", f"{final.mean():.3f} ± {final.std():.3f}",
+                     f"{final_return.mean():.1f} ± {final_return.std():.1f}", f"{best.mean():.1f} ± {best.std():.1f}",
+                     "not reached"]
+    assert lines[3].split("|")[1:4] == [" gail ", " 2 ", " 6 "]
+
+    # Not one configuration: another method under the label, or a seed twice; and default labels never merge.
+    bad = (([dirs[0], dirs[3]], ["--label", "x"] * 2, "the runs labelled x are relocate/airl and relocate/gail"),
+           ([dirs[0], _run_dir(tmp_path / "again", "airl", success[0], returns[0], None)], ["--label", "x"] * 2,
+            "two runs labelled x share seed 0"),
+           (dirs[:2], [], "two runs share a label (relocate/airl, relocate/airl)"))
+    for run_dirs, given, message in bad:
+        with pytest.raises(SystemExit) as exit_info:
+            compare_runs.main([*map(str, run_dirs), "--out", str(tmp_path / "bad"), *given])
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
