@@ -451,6 +451,10 @@ def save_figure_atomically(figure, out_png: Path) -> None:
     os.replace(tmp, out_png)
 
 
+PANEL_COLUMNS = 3  # panels per row of plot_sweep's figure: three read side by side on a laptop screen
+PANEL_SIZE_INCHES = (4.5, 3.2)  # (width, height) of one panel
+
+
 def plot_sweep(
     metrics_jsonl: PathLike | Sequence[PathLike],
     out_png: PathLike,
@@ -481,9 +485,10 @@ def plot_sweep(
     if not keys:
         raise ValueError("plot_sweep needs at least one metric key")
     rows = read_metrics(metrics_jsonl)
-    columns = min(len(keys), 3)
+    columns = min(len(keys), PANEL_COLUMNS)
     panel_rows = math.ceil(len(keys) / columns)
-    figure = Figure(figsize=(4.5 * columns, 3.2 * panel_rows), layout="constrained")
+    width, height = PANEL_SIZE_INCHES
+    figure = Figure(figsize=(width * columns, height * panel_rows), layout="constrained")
     axes = figure.subplots(panel_rows, columns, squeeze=False).ravel()
     drawn = {}
     for axis, key in zip(axes, keys):

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from mjx_irl import run, runlog
+import plot_layout
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 import compare_runs  # noqa: E402
@@ -66,14 +67,6 @@ def test_the_table_reports_final_and_best_values_and_the_mean_action_column_when
     capsys.readouterr()
 
 
-def _panel_rows(png: Path) -> int:
-    """Rows of panels in a curves.png: plot_sweep lays out 3 columns of 4.5 x 3.2 inches each."""
-    from PIL import Image
-
-    width, height = Image.open(png).size
-    return round(height / (3.2 / 4.5 * width / 3))
-
-
 def test_the_correlation_panel_appears_only_where_every_run_learnt_a_reward(tmp_path, capsys):
     rng = np.random.default_rng(1)
     success, returns = rng.random((3, 4)), rng.normal(size=(3, 4))
@@ -84,7 +77,7 @@ def test_the_correlation_panel_appears_only_where_every_run_learnt_a_reward(tmp_
     for runs, panel_rows in (([dapg, ours], 1), ([ours, airl], 2)):
         out = tmp_path / f"cmp-{panel_rows}"
         assert compare_runs.main([*map(str, runs), "--out", str(out)]) == 0
-        assert _panel_rows(out / "curves.png") == panel_rows
+        assert plot_layout.panel_rows(out / "curves.png") == panel_rows
     capsys.readouterr()
 
 

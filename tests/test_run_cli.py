@@ -25,6 +25,7 @@ import pytest
 from mjx_irl import cli, run, runlog, train
 from mjx_irl.demos import DemoSet, save_demos
 from mjx_irl.envs.point_mass import PointMass
+import plot_layout
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED = REPO_ROOT.parent / "shared"
@@ -243,10 +244,7 @@ def test_eval_episodes_are_logged_plotted_and_reported(tmp_path, pm_demos, capsy
     assert "discriminator_loss" in rows[0] and "discriminator_loss" in run.plot_keys(rows, is_irl=True)
     assert run.plot_keys(rows, is_irl=False) == [run.SUCCESS_KEY, run.EVAL_SUCCESS_KEY, run.RETURN_KEY,
                                                  run.EVAL_RETURN_KEY, "policy_kl", "value_loss"]
-    from matplotlib.image import imread
-
-    height, width = imread(out / "plots" / "curves.png").shape[:2]
-    assert round(height / width * (3 * 4.5) / 3.2) == 2
+    assert plot_layout.panel_rows(out / "plots" / "curves.png") == 2
 
 
 # --------------------------------------------------------------------------------------------------
