@@ -1,4 +1,4 @@
-"""Self-contained export of a trained run: ``python -m mjx_irl.export RUN_DIR [--out DIR] [--member I]``.
+"""Self-contained export of a trained run: ``python -m mjx_irl.export RUN_DIR [--member I | --all-members]``.
 
 An export directory holds three files, none of them pickled:
 
@@ -325,6 +325,13 @@ def load_export(directory: str | os.PathLike):
 # Exporting a run
 
 
+def _load_members(run_dir: str | os.PathLike) -> list:
+    """``config.json``'s ``members`` of a run directory (refuses a directory that holds no run)."""
+    from mjx_irl import run
+
+    return run.load_run_config(Path(run_dir).expanduser().absolute())[1]["members"]
+
+
 def export_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None, *, member: int | None = None,
                overwrite: bool = False) -> Path:
     """Exports one member of a run from its newest complete checkpoint.
@@ -338,47 +345,81 @@ def export_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None,
     Returns:
       the export directory.
     """
+    count = len(_load_members(run_dir))
+    if member is None and count > 1:
+        raise ExportError(f"the run has {count} members; pass --member I (0..{count - 1}, in the "
+                          "order of config.json's members) or --all-members")
+    member = 0 if member is None else member
+    return export_members(run_dir, [member], None if out is None else [out], overwrite=overwrite)[0]
+
+
+def export_members(run_dir: str | os.PathLike, members: Sequence[int] | None = None,
+                   outs: Sequence[str | os.PathLike] | None = None, *, overwrite: bool = False) -> list[Path]:
+    """Exports several members of a run from one restore of its newest complete checkpoint (the trainer is
+    built once, so a 10-member sweep costs about what one member does).
+
+    Args:
+      run_dir: a directory written by ``python -m mjx_irl.run``.
+      members: indices into ``config.json``'s ``members`` (default: all).
+      outs: one export directory per member (default ``RUN_DIR/export`` for a single run,
+        ``RUN_DIR/export-member<I>`` for a sweep).
+
+    Returns:
+      the export directories, in the order of ``members``.
+    """
     from mjx_irl import checkpoint, run, train
 
     run_dir = Path(run_dir).expanduser().absolute()
     options, saved = run.load_run_config(run_dir)
-    members = saved["members"]
-    if member is None and len(members) > 1:
-        raise ExportError(f"the run has {len(members)} members; pass --member I (0..{len(members) - 1}, in the "
-                          "order of config.json's members)")
-    member = 0 if member is None else member
-    if not 0 <= member < len(members):
-        raise ExportError(f"--member {member} is not in 0..{len(members) - 1}")
-    if out is None:
-        out = run_dir / ("export" if len(members) == 1 else f"export-member{member}")
+    count = len(saved["members"])
+    members = list(range(count)) if members is None else list(members)
+    for member in members:
+        if not 0 <= member < count:
+            raise ExportError(f"--member {member} is not in 0..{count - 1}")
+    if outs is None:
+        outs = [run_dir / ("export" if count == 1 else f"export-member{member}") for member in members]
     frozen_reward = run.load_fixed_reward(options)  # the reward a --fixed-reward run trained on, else None
     trainer = run.build_trainer(options, run.load_demo_set(options), frozen_reward, saved["chunk_size"])
     restored = checkpoint.restore_latest(run_dir / "checkpoints", trainer.state_template())
     if restored is None:
         raise ExportError(f"{run_dir} has no checkpoint to export")
-    chunk, index = divmod(member, trainer.config.chunk_size)
-    state = jax.tree.map(lambda x: x[index], restored.state[chunk])
     config = trainer.config.train
-    fixed_reward = train.fixed_reward_from_irl_state(config, state) if config.is_irl else frozen_reward
-    chosen = trainer.config.members[member]
-    source = {"run_dir": str(run_dir), "iteration": restored.step, "member": member,
-              "configuration": chosen.configuration, "seed": chosen.seed}
-    return write_export(out, state.policy, fixed_reward, task=options.task, method=options.method,
-                        episode_length=trainer.env.episode_length, source=source, overwrite=overwrite)
+    written = []
+    for member, out in zip(members, outs, strict=True):
+        chunk, index = divmod(member, trainer.config.chunk_size)
+        state = jax.tree.map(lambda x: x[index], restored.state[chunk])
+        fixed_reward = train.fixed_reward_from_irl_state(config, state) if config.is_irl else frozen_reward
+        chosen = trainer.config.members[member]
+        source = {"run_dir": str(run_dir), "iteration": restored.step, "member": member,
+                  "configuration": chosen.configuration, "seed": chosen.seed}
+        written.append(write_export(out, state.policy, fixed_reward, task=options.task, method=options.method,
+                                    episode_length=trainer.env.episode_length, source=source,
+                                    overwrite=overwrite))
+    return written
 
 
 def _main(argv: Sequence[str] | None) -> int:
     parser = cli.ArgumentParser(prog="python -m mjx_irl.export", description=__doc__.split("\n\n")[0])
     parser.add_argument("run_dir", type=Path, help="a run directory of python -m mjx_irl.run")
-    parser.add_argument("--out", type=Path, help="export directory (default RUN_DIR/export)")
-    parser.add_argument("--member", type=int, help="member of a sweep to export (index into config.json members)")
+    parser.add_argument("--out", type=Path, help="export directory (default RUN_DIR/export, RUN_DIR/export-member<I> "
+                        "for a sweep member; with --all-members, the parent of one member<I> directory each)")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--member", type=int, help="member of a sweep to export (index into config.json members)")
+    which.add_argument("--all-members", action="store_true", help="export every member of a sweep")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing export directory")
     args = parser.parse_args(argv)
-    out = export_run(args.run_dir, args.out, member=args.member, overwrite=args.overwrite)
-    spec = read_spec(out)
-    what = "policy and reward" if spec["reward"] is not None else "policy (the run learnt no reward)"
-    print(f"exported the {what} of {spec['task']}/{spec['method']} at iteration {spec['source']['iteration']} "
-          f"to {out}")
+    if args.all_members:
+        count = len(_load_members(args.run_dir))
+        outs = None if args.out is None else [args.out / f"member{member}" for member in range(count)]
+        written = export_members(args.run_dir, None, outs, overwrite=args.overwrite)
+    else:
+        written = [export_run(args.run_dir, args.out, member=args.member, overwrite=args.overwrite)]
+    for out in written:
+        spec = read_spec(out)
+        what = "policy and reward" if spec["reward"] is not None else "policy (the run learnt no reward)"
+        member = "" if len(written) == 1 else f" member {spec['source']['member']}"
+        print(f"exported the {what} of {spec['task']}/{spec['method']}{member} at iteration "
+              f"{spec['source']['iteration']} to {out}")
     return 0
 
 

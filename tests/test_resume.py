@@ -229,3 +229,31 @@ def test_sweep_resume_equals_the_uninterrupted_sweep(tmp_path, demos, sweep, cap
     status, _, _ = call(["--resume", "--out", out, "--iterations", SWEEP_ITERATIONS], capsys)
     assert status == 0
     assert jsonl_rows(out) == jsonl_rows(sweep)
+
+
+def test_all_members_export_holds_each_members_checkpointed_policy_and_reward(tmp_path, sweep, capsys):
+    """``export --all-members`` of the padded 4-member sweep: member I's export holds member I's slice of the
+    newest checkpoint (member 3 sits alone in the second chunk), labelled with its configuration and seed."""
+    from mjx_irl import export
+    from mjx_irl.rl.policy import policy_to_numpy
+
+    status, stdout, _ = call([sweep, "--all-members", "--out", tmp_path / "exports"], capsys, module=export)
+    assert status == 0 and stdout.count("exported the policy and reward") == 4
+    members = json.loads((sweep / "config.json").read_text())["members"]
+    restored = final_state(sweep)
+    for index, member in enumerate(members):
+        policy, reward, spec = export.load_export(tmp_path / "exports" / f"member{index}")
+        chunk, slot = divmod(index, 3)
+        state = jax.tree.map(lambda x: x[slot], restored.state[chunk])
+        assert spec["source"]["member"] == index and spec["source"]["iteration"] == restored.step
+        ((name, beta),) = member["values"]
+        assert name == "beta"
+        assert (spec["source"]["configuration"], spec["source"]["seed"]) == (f"beta={beta!r}", member["seed"])
+        expected, written = policy_to_numpy(state.policy), policy_to_numpy(policy)
+        assert sorted(expected) == sorted(written)
+        for key in expected:
+            np.testing.assert_array_equal(written[key], expected[key], err_msg=key)
+        # The normaliser moved with beta only (beta=0.0 members keep mu = 0), so the members' rewards differ.
+        assert (float(reward.reward_normalizer.mean) == 0.0) == (beta == 0.0)
+        np.testing.assert_array_equal(np.asarray(reward.reward_normalizer.mean),
+                                      np.asarray(state.irl.reward.reward_normalizer.mean))
