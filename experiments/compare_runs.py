@@ -1,10 +1,10 @@
 """Compare finished (or interrupted) runs: learning curves in one PNG and a table like Orbik et al.'s Table I.
 
-    python experiments/compare_runs.py RUN_DIR [RUN_DIR ...] --out DIR [--target-success 0.9] [--overwrite]
+    python experiments/compare_runs.py RUN_DIR [RUN_DIR ...] --out DIR [--target-success 0.9] [--until N] [--overwrite]
 
-Each RUN_DIR is a directory of ``python -m mjx_irl.run`` (its ``config.json`` and ``metrics.jsonl``); runs with
-several seeds (``--seeds``) contribute one curve, the mean over their seeds with a +/- std band (population std,
-ddof 0). Each run is labelled ``task/method`` from its ``config.json`` (``--label`` renames them, in order); a sweep
+Each RUN_DIR is a directory of ``python -m mjx_irl.run`` (its ``config.json`` and ``metrics.jsonl``, or the
+``metrics.jsonl.gz`` of a run archived in ``experiments/runs/``); runs with several seeds (``--seeds``) contribute
+one curve, the mean over their seeds with a +/- std band (population std, ddof 0). Each run is labelled ``task/method`` from its ``config.json`` (``--label`` renames them, in order); a sweep
 contributes one curve per configuration, labelled ``<label>/<configuration>``. Runs given one label are the seeds
 of one configuration (seeds run separately, e.g. one ``reference_dapg.py`` process each): they must be of one task
 and method and share no seed. Their curve stops at the last iteration all of them logged, since past it the mean
@@ -118,14 +118,21 @@ def main(argv: list[str] | None = None) -> int:
                              "seeds of one configuration)")
     parser.add_argument("--target-success", type=float, default=0.9,
                         help="success rate whose first iteration the table reports (default 0.9: DAPG paper)")
+    parser.add_argument("--until", type=int, metavar="N",
+                        help="compare iterations 0..N-1 only: runs stopped at different lengths, taken at one "
+                             "length (final values are then those of iteration N-1 or each run's last before it)")
     parser.add_argument("--title")
     parser.add_argument("--overwrite", action="store_true", help="replace curves.png and table.md in --out")
     args = parser.parse_args(argv)
+    if args.until is not None and args.until < 1:
+        parser.exit(2, f"error: --until must be at least 1, got {args.until}\n")
     run_rows, run_options = [], []
     for run_dir in args.run_dirs:
-        if not (run_dir / "config.json").is_file() or not (run_dir / "metrics.jsonl").is_file():
+        metrics = runlog.metrics_file(run_dir)
+        if not (run_dir / "config.json").is_file() or metrics is None:
             parser.exit(2, f"error: {run_dir} is not a run directory (no config.json or metrics.jsonl)\n")
-        run_rows.append(runlog.read_metrics(run_dir / "metrics.jsonl"))
+        run_rows.append([row for row in runlog.read_metrics(metrics)
+                         if args.until is None or row["iteration"] < args.until])
         if not run_rows[-1]:
             parser.exit(2, f"error: {run_dir} has no iteration in its metrics.jsonl yet\n")
         run_options.append(load_run_config(run_dir)[0])

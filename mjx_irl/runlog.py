@@ -9,6 +9,9 @@ A run directory (``--out DIR``) holds::
     checkpoints/    see ``mjx_irl.checkpoint``
     plots/          learning curves (``plot_curves`` / ``plot_sweep``) and tables (``summary_table``)
 
+A run archived in ``experiments/runs/`` may keep its metrics as ``metrics.jsonl.gz`` (``gzip -n``: about a sixth
+of the size, which the device's carry cap needs); every reader here takes either (``metrics_file``).
+
 A metrics row is ``{"iteration": i, <labels>..., <metric>: value, ...}``: ``i`` is the 0-based index of the
 training iteration, and the optional labels (e.g. ``config`` and ``seed``) tell apart the members of a
 sweep trained together under ``vmap`` (one row per member). A checkpoint at step ``n`` holds the state
@@ -20,6 +23,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import enum
+import gzip
 import io
 import json
 import math
@@ -201,11 +205,21 @@ def config_differences(old: Mapping[str, Any], new: Mapping[str, Any], prefix: s
 
 
 def _complete_lines(path: Path) -> list[str]:
-    """Lines of ``path`` that end with a newline (a SIGKILL can leave the last one unfinished)."""
+    """Lines of ``path`` (gzip-compressed if it ends in ``.gz``) that end with a newline (a SIGKILL can leave
+    the last one unfinished)."""
     if not path.exists():
         return []
-    with open(path, encoding="utf-8", newline="") as f:
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt", encoding="utf-8", newline="") as f:
         return [line for line in f.readlines() if line.endswith("\n")]
+
+
+def metrics_file(run_dir: PathLike) -> Path | None:
+    """A run directory's ``metrics.jsonl``, or the ``metrics.jsonl.gz`` of an archived run; None if neither."""
+    for name in ("metrics.jsonl", "metrics.jsonl.gz"):
+        if (path := Path(run_dir) / name).is_file():
+            return path
+    return None
 
 
 def _truncate_jsonl(path: Path, completed_iterations: int) -> None:

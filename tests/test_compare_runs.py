@@ -1,5 +1,6 @@
 """``experiments/compare_runs.py``: the table's figures against numpy over hand-written run directories."""
 
+import gzip
 import sys
 from pathlib import Path
 
@@ -57,6 +58,29 @@ def test_the_table_reports_final_and_best_values_and_the_mean_action_column_when
         assert cells[6] == f"{best.mean():.1f} ± {best.std():.1f}"
         assert cells[7] == ("3" if i == 0 else "not reached")
         assert cells[8] == ("not reached" if i == 0 else "2")
+
+    # The same run archived (metrics.jsonl gzipped, as in experiments/runs/) gives the same table.
+    first_table = (out / "table.md").read_text(encoding="utf-8")
+    plain = dirs[0] / "metrics.jsonl"
+    (dirs[0] / "metrics.jsonl.gz").write_bytes(gzip.compress(plain.read_bytes()))
+    plain.unlink()
+    assert compare_runs.main([*map(str, dirs), "--out", str(out), "--label", "a", "--label", "b",
+                              "--overwrite"]) == 0
+    assert (out / "table.md").read_text(encoding="utf-8") == first_table
+
+    # --until 2: both runs taken at iterations 0-1 only, so the final values are those of iteration 1.
+    assert compare_runs.main([*map(str, dirs), "--out", str(out), "--label", "a", "--label", "b", "--until", "2",
+                              "--overwrite"]) == 0
+    lines = (out / "table.md").read_text(encoding="utf-8").splitlines()
+    for i, label in enumerate("ab"):
+        cells = [cell.strip() for cell in lines[2 + i].strip("|").split("|")]
+        assert cells[:3] == [label, "3", "2"]
+        assert cells[3] == f"{success[i, :, 1].mean():.3f} ± {success[i, :, 1].std():.3f}"
+        assert cells[6] == f"{returns[i, :, :2].max(axis=1).mean():.1f} ± {returns[i, :, :2].max(axis=1).std():.1f}"
+        assert cells[7] == "not reached"  # run 0 reaches 0.9 only at its third iteration
+    with pytest.raises(SystemExit) as exit_info:
+        compare_runs.main([*map(str, dirs), "--out", str(out), "--until", "0", "--overwrite"])
+    assert exit_info.value.code == 2 and "--until must be at least 1" in capsys.readouterr().err
 
     # A run without mean-action episodes (before --eval-episodes, or 0 of them): no such column for any run.
     dirs[1] = _run_dir(tmp_path / "old", "dapg", success[1], returns[1], None)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import enum
+import gzip
 import io
 import json
 import struct
@@ -215,6 +216,24 @@ def test_write_batch_and_read_metrics(tmp_path):
     assert rows == [{"iteration": 0, **label, "loss": value} for label, value in zip(labels, [1.0, 2.0, 3.0])]
     header, csv_rows = _read_csv(run_dir.metrics_csv)
     assert header == ["iteration", "config", "seed", "loss"] and csv_rows[2]["config"] == "beta=0.5"
+
+
+def test_an_archived_gzipped_metrics_file_reads_like_the_plain_one(tmp_path):
+    run_dir = runlog.prepare_run_dir(tmp_path / "run")
+    labels = [{"config": "default", "seed": 0}, {"config": "default", "seed": 1}]
+    with runlog.MetricsWriter(run_dir, tensorboard=False) as writer:
+        for t in range(3):
+            writer.write_batch(t, {"success_rate": np.array([0.1 * t, 0.2 * t])}, labels)
+    assert runlog.metrics_file(run_dir.path) == run_dir.metrics_jsonl
+    plain = runlog.read_metrics(run_dir.metrics_jsonl)
+    archived = tmp_path / "archived"
+    archived.mkdir()
+    # What ``gzip -n`` writes, with an unfinished last line as a SIGKILL leaves it (skipped, as in plain files).
+    with gzip.open(archived / "metrics.jsonl.gz", "wb") as f:
+        f.write(run_dir.metrics_jsonl.read_bytes() + b'{"iteration": 3, "config": "def')
+    assert runlog.metrics_file(archived) == archived / "metrics.jsonl.gz"
+    assert runlog.read_metrics(archived / "metrics.jsonl.gz") == plain and len(plain) == 6
+    assert runlog.metrics_file(tmp_path) is None
 
 
 def _tensorboard_scalars(logdir: Path) -> tuple[list[tuple[str, int, float]], list[int]]:
