@@ -142,7 +142,12 @@ def main(argv: list[str] | None = None) -> int:
     env = make(args.task)
     demos = load_demos(args.demos, task=args.task) if args.demos else None
     samples = landscape_samples(env, policy, fixed_reward, args.episodes, dims, args.seed, demos)
-    title = f"{args.task}: reward of {args.export.name} ({spec.get('method')}) vs object-target distance"
+    source = spec.get("source") or {}
+    # A sweep member's export names its configuration (e.g. omega=0.0, which is ours-no-noise) and seed.
+    member = ", ".join(f"{key} {source[key]}" for key in ("configuration", "seed")
+                       if source.get(key) not in (None, "default"))
+    what = f"{spec.get('method')}" + (f", {member}" if member else "")
+    title = f"{args.task}: reward of {args.export.name} ({what}) vs object-target distance"
     rows = plot(samples, args.bins, args.out, title)
     with open(out_csv, "w", newline="", encoding="utf-8") as f:
         writer = csv.writer(f)
