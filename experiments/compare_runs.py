@@ -1,15 +1,18 @@
 """Compare finished (or interrupted) runs: learning curves in one PNG and a table like Orbik et al.'s Table I.
 
-    python experiments/compare_runs.py RUN_DIR [RUN_DIR ...] --out DIR [--target-success 0.9] [--until N] [--overwrite]
+    python experiments/compare_runs.py RUN_DIR [RUN_DIR ...] --out DIR [--target-success 0.9] [--until N]
+        [--overwrite]
 
 Each RUN_DIR is a directory of ``python -m mjx_irl.run`` (its ``config.json`` and ``metrics.jsonl``, or the
 ``metrics.jsonl.gz`` of a run archived in ``experiments/runs/``); runs with several seeds (``--seeds``) contribute
-one curve, the mean over their seeds with a +/- std band (population std, ddof 0). Each run is labelled ``task/method`` from its ``config.json`` (``--label`` renames them, in order); a sweep
-contributes one curve per configuration, labelled ``<label>/<configuration>``. Runs given one label are the seeds
-of one configuration (seeds run separately, e.g. one ``reference_dapg.py`` process each): they must be of one task
-and method and share no seed. Their curve stops at the last iteration all of them logged, since past it the mean
-would be over the seeds still running (runs stopped early are often the ones that collapsed); the table's final
-and best values take each seed's own iterations, and its iterations cell gives the range (``52-100``). Writes:
+one curve, the mean over their seeds with a +/- std band (population std, ddof 0). Each run is labelled
+``task/method`` from its ``config.json`` (``--label`` renames them, in order); a sweep contributes one curve per
+configuration, labelled ``<label>/<configuration>``. Runs given one label are the seeds of one configuration (seeds
+run separately, e.g. one ``reference_dapg.py`` process each): they must be of one task and method and share no
+seed. Their curve stops at the last iteration all of them logged, since past it the mean would be over the seeds
+still running (runs stopped early are often the ones that collapsed); the table's final and best values take each
+seed's own iterations, and its iterations cell gives the range (``52-100``). ``--until N`` cuts every run to
+iterations 0..N-1 first. Writes:
 
 * ``DIR/curves.png``: success rate and original-reward return against iteration, one line per run (and, where
   every run learnt a reward and logged it, the learned reward's correlation with the original return over each
