@@ -43,6 +43,9 @@ VARIANTS = {
     "solver_iterations=3": {"solver_iterations": 3},
     "solver_iterations=2": {"solver_iterations": 2},
     "no hand self-collisions": {"hand_self_collisions": False},
+    # MJX's broad phase cull (SimConfig.max_geom_pairs): the larger groups' narrow phase on 8 or 12 pairs only
+    "max_geom_pairs=8": {"max_geom_pairs": 8},
+    "max_geom_pairs=12": {"max_geom_pairs": 12},
     # the candidate noslip stand-in (RESULTS.md, door transfer); its self-collisions are condim 3
     "elliptic cones": {"cone": "elliptic"},
     "elliptic cones, no hand self-collisions": {"cone": "elliptic", "hand_self_collisions": False},

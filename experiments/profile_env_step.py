@@ -11,16 +11,25 @@ and their summed duration, and the event names that take the most time. Per env 
 kernel time against the wall time says whether the fixed cost is kernels that run (too many, too small) or time
 the GPU waits on the host (the solver loop's exit test, launches). XLA turns command buffers off while profiling
 unless ``--xla_enable_command_buffers_during_profiling=true`` is in ``XLA_FLAGS``; the report names the flags.
+
+A second table gives each MJX stage's share of the kernels: the program is compiled with named scopes around the
+stage functions of ``mujoco.mjx._src`` that ``mjx.step`` calls (``MJX_STAGES``, added for this program only), so
+each optimised HLO instruction's ``op_name`` names its stage, and each traced kernel is mapped to its instruction
+through the trace's ``tf_op`` or ``hlo_op`` stat or, failing both, its own name. Which stages grow with the batch
+is what a sweep (1600 envs) and a large batch (8192) pay for beyond the fixed cost.
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import dataclasses
 import datetime
 import glob
+import importlib
 import os
+import re
 import tempfile
 import time
 
@@ -33,6 +42,116 @@ from report import finish_report, git_commit  # experiments/report.py
 
 # Host-thread lines of Python itself say nothing about the program.
 SKIPPED_LINES = ("python",)
+
+# The functions of mujoco.mjx._src (3.17.0) that mjx.step calls, module by module, that MJX itself does not scope.
+# MJX scopes step, forward, fwd_position, fwd_velocity, fwd_actuation, fwd_acceleration, solve, euler and _advance;
+# each of these is looked up on its module when called, so wrapping the module attribute scopes every call.
+MJX_STAGES = {
+    "smooth": ("kinematics", "com_pos", "tendon", "crb", "tendon_armature", "factor_m", "solve_m", "transmission",
+               "com_vel", "rne", "tendon_bias"),
+    "collision_driver": ("collision",),
+    "constraint": ("make_constraint",),
+    "passive": ("passive",),
+    "sensor": ("sensor_pos", "sensor_vel", "sensor_acc"),
+    "solver": ("_linesearch", "_update_constraint", "_update_gradient"),
+}
+MJX_OWN_SCOPES = ("step", "forward", "fwd_position", "fwd_velocity", "fwd_actuation", "fwd_acceleration", "solve",
+                  "euler", "_advance")
+STAGE_SCOPES = frozenset(MJX_OWN_SCOPES) | {name for names in MJX_STAGES.values() for name in names}
+# Control-flow instructions: on the CPU their events enclose the events of the instructions they run.
+ENCLOSING_OPS = ("while", "conditional", "call")
+
+
+@contextlib.contextmanager
+def mjx_stage_scopes():
+    """Within the block, each ``MJX_STAGES`` function runs inside ``jax.named_scope`` of its own name, so a program
+    traced here carries the stage in its ``op_name`` metadata. The module attributes are restored on exit."""
+    saved = []
+    try:
+        for module_name, names in MJX_STAGES.items():
+            module = importlib.import_module(f"mujoco.mjx._src.{module_name}")
+            for name in names:
+                fn = getattr(module, name)
+                saved.append((module, name, fn))
+                setattr(module, name, _scoped(fn, name))
+        yield
+    finally:
+        for module, name, fn in reversed(saved):
+            setattr(module, name, fn)
+
+
+def _scoped(fn, name: str):
+    def scoped(*args, **kwargs):
+        with jax.named_scope(name):
+            return fn(*args, **kwargs)
+    return scoped
+
+
+def stage_of(op_name: str) -> str:
+    """The two innermost stage scopes of an ``op_name`` path ("fwd_position/collision", "solve/_linesearch"), one
+    if only one is there, and "outside mjx.step" for an instruction of none (the env's own observation, reward,
+    reset and the benchmark's loop)."""
+    scopes = [part for part in op_name.split("/") if part in STAGE_SCOPES and part not in ("step", "forward")]
+    return "/".join(scopes[-2:]) if scopes else "outside mjx.step"
+
+
+_INSTRUCTION = re.compile(r'^\s*(?:ROOT\s+)?%?([^\s=]+)\s*=.*?\bmetadata=\{[^}]*?op_name="([^"]*)"')
+
+
+def hlo_op_names(hlo_text: str) -> dict[str, str]:
+    """Instruction name -> ``op_name`` of every instruction of an optimised HLO module's text, also under the name
+    with every character other than a letter, a digit or "_" replaced by "_" (how XLA's GPU backend names the kernel
+    of a fusion: ``input_reduce_fusion.15`` runs as ``input_reduce_fusion_15``)."""
+    names = {}
+    for line in hlo_text.splitlines():
+        match = _INSTRUCTION.match(line)
+        if match:
+            name, op_name = match.groups()
+            names[name] = op_name
+            names.setdefault(re.sub(r"\W", "_", name), op_name)
+    return names
+
+
+def event_op_name(name: str, stats: dict[str, str], op_names: dict[str, str]) -> str | None:
+    """A traced event's ``op_name``: its ``tf_op`` stat (JAX's op name, which GPU kernels carry), else its ``hlo_op``
+    stat's or else its own name's instruction; None for an event of no instruction (a library's internal kernel)."""
+    if stats.get("tf_op"):
+        return stats["tf_op"]
+    for key in (stats.get("hlo_op"), name):
+        if key and key in op_names:
+            return op_names[key]
+    return None
+
+
+def summarise_stages(path: str, op_names: dict[str, str], env_steps: int) -> list[str]:
+    """Markdown lines: per MJX stage (``stage_of``), kernels and µs per env step and share of the kernel time.
+
+    The events are those of the trace's ``/device:`` planes; a trace without any (a CPU run) uses the events that
+    name an HLO instruction, less control flow (``ENCLOSING_OPS``), whose events enclose their body's.
+    """
+    data = jax.profiler.ProfileData.from_file(path)
+    planes = [plane for plane in data.planes if plane.name.startswith("/device:")]
+    on_device = bool(planes)
+    if not on_device:
+        planes = [plane for plane in data.planes if plane.name.startswith("/host:")]
+    totals = collections.defaultdict(lambda: [0.0, 0])
+    for plane in planes:
+        for line in plane.lines:
+            if line.name.startswith(SKIPPED_LINES):
+                continue
+            for event in line.events:
+                stats = {key: str(value) for key, value in event.stats}
+                if not on_device and ("hlo_op" not in stats or stats["hlo_op"].startswith(ENCLOSING_OPS)):
+                    continue
+                op_name = event_op_name(event.name, stats, op_names)
+                stage = stage_of(op_name) if op_name is not None else "no instruction found"
+                totals[stage][0] += event.duration_ns
+                totals[stage][1] += 1
+    whole = sum(ns for ns, _ in totals.values()) or 1.0
+    lines = ["| MJX stage | kernels per env step | µs per env step | share |", "|---|---:|---:|---:|"]
+    for stage, (ns, count) in sorted(totals.items(), key=lambda item: -item[1][0]):
+        lines.append(f"| {stage} | {count / env_steps:.1f} | {ns / 1e3 / env_steps:.1f} | {ns / whole:.1%} |")
+    return lines
 
 
 def summarise_trace(path: str, env_steps: int, top: int) -> list[str]:
@@ -91,9 +210,13 @@ def main() -> None:
     if args.variant is not None and args.variant not in VARIANTS:
         parser.error(f"unknown --variant {args.variant!r}; known: {', '.join(VARIANTS)}")
     avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
+    # The persistent cache's key leaves out op_name metadata: a program cached without the stage scopes would come
+    # back without them.
+    jax.config.update("jax_enable_compilation_cache", False)
 
     sim = dataclasses.replace(SimConfig(), **VARIANTS[args.variant]) if args.variant else SimConfig()
-    job = compile_job(Job(args.task, args.batch, args.variant or "default", sim), args.steps)
+    with mjx_stage_scopes():  # named scopes only: the same operations as bench_env.py's program
+        job = compile_job(Job(args.task, args.batch, args.variant or "default", sim), args.steps)
     untraced = time_job(job, args.steps, args.repeats)  # warms up, then bench_env's figure for this program
     trace_dir = args.trace_dir or tempfile.mkdtemp(prefix="profile_env_step_")
     start = time.perf_counter()
@@ -112,6 +235,8 @@ def main() -> None:
              f"{args.repeats} runs of {args.steps} steps, as bench_env.py: {untraced['steps_per_s']:,.0f} env steps/s), "
              f"{traced / env_steps * 1e3:.2f} ms under the profiler. Compile {job.compile_s:.0f} s. Trace: {path}", ""]
     lines += summarise_trace(path, env_steps, args.top)
+    lines += ["", "Kernel time per MJX stage (the two innermost stage scopes of each kernel's instruction):", ""]
+    lines += summarise_stages(path, hlo_op_names(job.compiled.as_text()), env_steps)
     finish_report(lines, args.out)
 
 

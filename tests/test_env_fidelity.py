@@ -204,6 +204,33 @@ def test_contact_cap_changes_nothing_until_reached():
                for u, c, hit in zip(results[-1], results[2], reached) if hit) > 1e-4
 
 
+def test_pair_cull_changes_nothing_until_reached():
+    """MJX's broad-phase cull (``max_geom_pairs``) at 12 and at 1 against none, on relocate's 20 parity states.
+
+    Where the flag stays False, no culled pair could touch, and the step agrees with the unculled one to float32
+    round-off (the contacts are reordered); at 1 pair per group the fingers around the ball exceed it, the flag is
+    set, and there a step differs.
+    """
+    task = "relocate"
+    states, actions = _states(task)
+    results = {}
+    for max_pairs in (-1, 1, 12):
+        env, one_step = _one_step_with(task, SimConfig(max_geom_pairs=max_pairs))
+        results[max_pairs] = [one_step(*_ours(env, s), jnp.asarray(a)) for s, a in zip(states, actions)]
+    assert not any(bool(r.metrics["contact_cap_reached"]) for r in results[-1])
+    differences = {}
+    for max_pairs in (1, 12):
+        reached = [bool(r.metrics["contact_cap_reached"]) for r in results[max_pairs]]
+        diffs = [float(np.max(np.abs(np.asarray(c.data.qpos) - np.asarray(u.data.qpos))))
+                 for u, c in zip(results[-1], results[max_pairs])]
+        assert all(diff < 1e-5 for diff, hit in zip(diffs, reached) if not hit), (max_pairs, diffs, reached)
+        differences[max_pairs] = (reached, diffs)
+    reached_12, _ = differences[12]
+    assert not all(reached_12)  # the comparison above covered some states
+    reached_1, diffs_1 = differences[1]
+    assert any(reached_1) and max(d for d, hit in zip(diffs_1, reached_1) if hit) > 1e-4
+
+
 @functools.cache
 def _door_pushed_open():
     """One compiled program: 0.5 s of physics (250 substeps) with a 20 N m torque on the door hinge, no actions."""

@@ -49,3 +49,90 @@ def test_busy_time_is_the_length_of_the_union_of_the_intervals():
         grid[s:s + d] = True
     events = [("e", float(s), float(d)) for s, d in zip(starts, durations)]
     assert profile_env_step.busy_ns(events) == grid.sum()
+
+
+# The same stream with the stats a GPU kernel carries: the first kernel names its JAX op (tf_op), the second only
+# its HLO instruction (hlo_op), the third neither (its own name is the instruction's, as XLA names fusion kernels),
+# and a library kernel names nothing the program's text holds.
+STAGE_TRACE = """
+planes { id: 1 name: "/device:GPU:0"
+  lines { id: 1 name: "Stream #7" timestamp_ns: 1000
+    events { metadata_id: 1 offset_ps: 0 duration_ps: 2000000
+             stats { metadata_id: 1 str_value: "jit(run)/while/body/step/forward/solve/while/body/_linesearch/mul" } }
+    events { metadata_id: 2 offset_ps: 3000000 duration_ps: 3000000 stats { metadata_id: 2 str_value: "fusion.7" } }
+    events { metadata_id: 3 offset_ps: 7000000 duration_ps: 1000000 }
+    events { metadata_id: 4 offset_ps: 9000000 duration_ps: 4000000 }
+  }
+  event_metadata { key: 1 value { id: 1 name: "loop_multiply_fusion" } }
+  event_metadata { key: 2 value { id: 2 name: "input_reduce_fusion_3" } }
+  event_metadata { key: 3 value { id: 3 name: "input_reduce_fusion_4" } }
+  event_metadata { key: 4 value { id: 4 name: "batch_trsm_left_kernel" } }
+  stat_metadata { key: 1 value { id: 1 name: "tf_op" } }
+  stat_metadata { key: 2 value { id: 2 name: "hlo_op" } }
+}
+"""
+
+HLO_TEXT = """
+  %fusion.7 = f32[200,33]{1,0} fusion(%p.1), kind=kInput, calls=%fc.7, metadata={op_name="jit(run)/while/body/step/forward/fwd_position/collision/reduce_sum" stack_frame_id=3}
+  ROOT %input_reduce_fusion.4 = f32[200]{0} fusion(%p.2), kind=kInput, metadata={op_name="jit(run)/while/body/obs/sub"}
+  %p.1 = f32[200,33]{1,0} parameter(0)
+"""
+
+
+def test_hlo_op_names_reads_each_instruction_under_its_name_and_its_kernel_name():
+    names = profile_env_step.hlo_op_names(HLO_TEXT)
+    collision = "jit(run)/while/body/step/forward/fwd_position/collision/reduce_sum"
+    assert names["fusion.7"] == names["fusion_7"] == collision
+    assert names["input_reduce_fusion_4"] == "jit(run)/while/body/obs/sub"
+    assert "p.1" not in names  # no metadata
+
+
+def test_stage_of_takes_the_two_innermost_stage_scopes():
+    assert profile_env_step.stage_of("jit(run)/step/forward/solve/while/body/_linesearch/mul") == "solve/_linesearch"
+    assert profile_env_step.stage_of("jit(run)/step/forward/fwd_position/collision/vmap/x") == "fwd_position/collision"
+    assert profile_env_step.stage_of("jit(run)/step/euler/factor_m/jit(cholesky)") == "euler/factor_m"
+    assert profile_env_step.stage_of("jit(run)/step/forward/fwd_acceleration/add") == "fwd_acceleration"
+    assert profile_env_step.stage_of("jit(run)/while/body/obs/sub") == "outside mjx.step"
+
+
+def test_the_stage_table_attributes_kernels_by_tf_op_then_hlo_op_then_kernel_name(tmp_path):
+    path = tmp_path / "t.xplane.pb"
+    path.write_bytes(ProfileData.text_proto_to_serialized_xspace(STAGE_TRACE))
+    rows = profile_env_step.summarise_stages(str(path), profile_env_step.hlo_op_names(HLO_TEXT), env_steps=2)
+    table = {cells[0]: cells[1:] for cells in
+             ([c.strip() for c in row.strip("|").split("|")] for row in rows[2:])}
+    # per env step (2): kernels, µs, share of the 10 µs of kernels; sorted by time
+    assert table == {"no instruction found": ["0.5", "2.0", "40.0%"],
+                     "fwd_position/collision": ["0.5", "1.5", "30.0%"],
+                     "solve/_linesearch": ["0.5", "1.0", "20.0%"],
+                     "outside mjx.step": ["0.5", "0.5", "10.0%"]}
+    assert list(table) == ["no instruction found", "fwd_position/collision", "solve/_linesearch", "outside mjx.step"]
+
+
+def test_stage_scopes_name_the_stages_of_an_mjx_step_and_are_removed_after():
+    import jax
+    import mujoco
+    from mujoco import mjx
+    from mujoco.mjx._src import collision_driver
+
+    original = collision_driver.collision
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><geom type='plane' size='1 1 .1'/>"
+        "<body pos='0 0 .1'><freejoint/><geom type='sphere' size='.1'/></body></worldbody></mujoco>")
+    m, d = mjx.put_model(model), mjx.make_data(model)
+
+    def stages():  # of the optimised HLO of a fresh function (no trace cache), compiled anew (no persistent cache)
+        text = jax.jit(lambda m, d: mjx.step(m, d)).lower(m, d).compile().as_text()
+        return {profile_env_step.stage_of(op) for op in profile_env_step.hlo_op_names(text).values()}
+
+    cache = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)  # its key leaves out op_name metadata
+    try:
+        with profile_env_step.mjx_stage_scopes():
+            scoped = stages()
+        assert collision_driver.collision is original
+        plain = stages()
+    finally:
+        jax.config.update("jax_enable_compilation_cache", cache)
+    assert {"fwd_position/collision", "fwd_position/kinematics", "solve/_update_gradient"} <= scoped, scoped
+    assert "fwd_position/collision" not in plain and "fwd_position" in plain  # MJX's own scopes only

@@ -23,6 +23,9 @@ Edits common to all tasks (each changes what is said, nothing else):
   dimension, only the deepest ``max_contact_points`` slots for the solver. While fewer contacts than that are
   active, nothing changes (an inactive slot exerts no force); ``metrics["contact_cap_reached"]`` says when a
   capped group was full, i.e. when a contact may have been dropped.
+- An optional pair cull (``SimConfig.max_geom_pairs``, off by default): MJX's broad phase, which passes only the
+  pairs with the nearest bounding spheres of each larger collision group to the narrow phase (hammer's capsule-box
+  group has 19 pairs, door's 26, pen's capsule-mesh 15). The same flag says when a culled pair could have touched.
 
 Task parameters that the reference reset writes into the *model* (board height, door frame position, pen target
 orientation, relocate object start and target) stay model fields: each env carries its values in ``State.info``
@@ -47,6 +50,7 @@ import numpy as np
 
 with contextlib.redirect_stdout(io.StringIO()):  # MJX prints that its optional Warp backend is absent; we use jax
     from mujoco import mjx
+    from mujoco.mjx._src import collision_driver  # its grouping of pairs, which the pair cull works on
 
 from mjx_irl.envs.types import State
 
@@ -96,6 +100,12 @@ class SimConfig:
     # ours (RESULTS.md, "contact cap"): at most this many contacts of each condim reach the solver, the deepest
     # first (MJX's ``max_contact_points``); the most ever active at once was 15 (hammer expert). -1: no cap.
     max_contact_points: int = 32
+    # MJX's broad phase (its ``max_geom_pairs``): in each collision group (one geom-type pair and condim) of more
+    # pairs than this, planes excepted, only this many pairs, those whose bounding spheres are nearest, reach the
+    # narrow phase, so its per-env work shrinks. A culled pair cannot touch while the flag below stays False.
+    # -1: off (the default: its GPU gain is unmeasured; the findings note timed 8 only together with a contact cap
+    # of 24, on the shipped contact set).
+    max_geom_pairs: int = -1
     # "pyramidal" (shipped) or "elliptic": a candidate stand-in for the reference's noslip, which MJX lacks
     # (RESULTS.md, "The gap is mostly noslip"). MJX has no condim-1 contacts under elliptic cones, so there the
     # hand self-collision pairs (condim 1, frictionless, as shipped) become condim 3 with MuJoCo's least friction
@@ -215,6 +225,8 @@ def build_model(
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC if sim.cone == "elliptic" else mujoco.mjtCone.mjCONE_PYRAMIDAL
     if sim.max_contact_points >= 0:
         spec.add_numeric(name="max_contact_points", data=[sim.max_contact_points])  # read by MJX's collision
+    if sim.max_geom_pairs >= 0:
+        spec.add_numeric(name="max_geom_pairs", data=[sim.max_geom_pairs])  # read by MJX's collision
     model = spec.compile()
     set_reference_actuation(model)
     return model
@@ -254,6 +266,14 @@ class AdroitHandEnv:
             np.flatnonzero(dims == c) for c in np.unique(dims) if cap >= 0 and np.sum(dims == c) == cap
         )
         self._widest_margin = float(np.max(self.mj_model.pair_margin, initial=0.0))  # MJX: includemargin = margin
+        # The collision groups that MJX's broad phase culls to max_geom_pairs, as (geom1, geom2) index arrays, in the
+        # grouping of MJX's collision driver (geom types and condim); planes and height fields are never culled.
+        self._culled_groups = tuple(
+            (np.array([g1 for g1, _, _ in pairs]), np.array([g2 for _, g2, _ in pairs]))
+            for key, pairs in collision_driver._geom_groups(self.mj_model).items()
+            if 0 <= sim.max_geom_pairs < len(pairs) and not set(key.types) & collision_driver._GEOM_NO_BROADPHASE
+        )
+        self._geom_rbound = jnp.asarray(self.mj_model.geom_rbound, jnp.float32)
 
     # --- task hooks -------------------------------------------------------------------------------------------
     def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:
@@ -339,14 +359,23 @@ class AdroitHandEnv:
         )
 
     def contact_cap_reached(self, data: mjx.Data) -> jax.Array:
-        """True when a capped condim group may have dropped an active contact.
+        """True when a capped condim group or a culled collision group may have dropped an active contact.
 
-        The cap keeps the deepest slots, and a slot is active when its distance is below its pair's margin, which
-        differs between pairs; so a group counts as full when every kept slot lies within the widest margin of any
-        pair. While this is False, the capped model computes exactly what the uncapped one does.
+        The contact cap keeps the deepest slots, and a slot is active when its distance is below its pair's margin,
+        which differs between pairs; so a group counts as full when every kept slot lies within the widest margin
+        of any pair. The pair cull keeps the ``max_geom_pairs`` pairs of smallest bounding-sphere distance
+        (centre distance less both radii, at the positions the collision used, which ``geom_xpos`` still holds
+        after a step); a culled pair's geoms are at least that far apart, so none can touch while the largest kept
+        distance is at least the widest margin. While this is False, the model computes what it would without
+        either cap (up to the order of the contacts the solver sums over).
         """
         dist = data._impl.contact.dist
         full = [jnp.all(dist[slots] < self._widest_margin) for slots in self._capped_slots]
+        for geom1, geom2 in self._culled_groups:
+            centres = jnp.linalg.norm(data.geom_xpos[geom2] - data.geom_xpos[geom1], axis=-1)
+            bounding = centres - self._geom_rbound[geom1] - self._geom_rbound[geom2]
+            farthest_kept = -jax.lax.top_k(-bounding, self.sim.max_geom_pairs)[0][-1]
+            full.append(farthest_kept < self._widest_margin)
         return jnp.any(jnp.stack(full)) if full else jnp.bool_(False)
 
     def from_reference_state(self, state: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, dict]:
