@@ -121,18 +121,15 @@ def test_stage_scopes_name_the_stages_of_an_mjx_step_and_are_removed_after():
         "<body pos='0 0 .1'><freejoint/><geom type='sphere' size='.1'/></body></worldbody></mujoco>")
     m, d = mjx.put_model(model), mjx.make_data(model)
 
-    def stages():  # of the optimised HLO of a fresh function (no trace cache), compiled anew (no persistent cache)
-        text = jax.jit(lambda m, d: mjx.step(m, d)).lower(m, d).compile().as_text()
+    def stages():
+        # The HLO as lowered, of a fresh function (no trace cache), not compiled: the persistent compilation cache,
+        # whose key leaves out op_name, could hand back the other one's program (it did, in the full suite).
+        text = jax.jit(lambda m, d: mjx.step(m, d)).lower(m, d).as_text(dialect="hlo", debug_info=True)
         return {profile_env_step.stage_of(op) for op in profile_env_step.hlo_op_names(text).values()}
 
-    cache = jax.config.jax_enable_compilation_cache
-    jax.config.update("jax_enable_compilation_cache", False)  # its key leaves out op_name metadata
-    try:
-        with profile_env_step.mjx_stage_scopes():
-            scoped = stages()
-        assert collision_driver.collision is original
-        plain = stages()
-    finally:
-        jax.config.update("jax_enable_compilation_cache", cache)
+    with profile_env_step.mjx_stage_scopes():
+        scoped = stages()
+    assert collision_driver.collision is original
+    plain = stages()
     assert {"fwd_position/collision", "fwd_position/kinematics", "solve/_update_gradient"} <= scoped, scoped
     assert "fwd_position/collision" not in plain and "fwd_position" in plain  # MJX's own scopes only
