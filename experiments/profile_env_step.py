@@ -211,7 +211,7 @@ def main() -> None:
         parser.error(f"unknown --variant {args.variant!r}; known: {', '.join(VARIANTS)}")
     avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
     # The persistent cache's key leaves out op_name metadata: a program cached without the stage scopes would come
-    # back without them.
+    # back without them. JAX fixes the cache's on/off at a process's first compilation, so this comes before any.
     jax.config.update("jax_enable_compilation_cache", False)
 
     sim = dataclasses.replace(SimConfig(), **VARIANTS[args.variant]) if args.variant else SimConfig()
