@@ -123,13 +123,12 @@ def event_op_name(name: str, stats: dict[str, str], op_names: dict[str, str]) ->
     return None
 
 
-def summarise_stages(path: str, op_names: dict[str, str], env_steps: int) -> list[str]:
+def summarise_stages(data: jax.profiler.ProfileData, op_names: dict[str, str], env_steps: int) -> list[str]:
     """Markdown lines: per MJX stage (``stage_of``), kernels and µs per env step and share of the kernel time.
 
     The events are those of the trace's ``/device:`` planes; a trace without any (a CPU run) uses the events that
     name an HLO instruction, less control flow (``ENCLOSING_OPS``), whose events enclose their body's.
     """
-    data = jax.profiler.ProfileData.from_file(path)
     planes = [plane for plane in data.planes if plane.name.startswith("/device:")]
     on_device = bool(planes)
     if not on_device:
@@ -154,15 +153,14 @@ def summarise_stages(path: str, op_names: dict[str, str], env_steps: int) -> lis
     return lines
 
 
-def summarise_trace(path: str, env_steps: int, top: int) -> list[str]:
+def summarise_trace(data: jax.profiler.ProfileData, env_steps: int, top: int) -> list[str]:
     """Markdown lines: per plane and line, event count and time per env step, and the costliest event names.
 
     Args:
-      path: an ``.xplane.pb`` file written by ``jax.profiler.trace``.
+      data: the trace, read from the ``.xplane.pb`` file ``jax.profiler.trace`` wrote.
       env_steps: env steps the traced region ran (``steps * repeats``), the divisor of every figure.
       top: how many event names to list per line.
     """
-    data = jax.profiler.ProfileData.from_file(path)
     lines = ["| plane | line | events per env step | summed µs per env step | busy µs per env step | "
              "costliest events (µs per env step, count per env step) |", "|---|---|---:|---:|---:|---|"]
     for plane in data.planes:
@@ -234,9 +232,10 @@ def main() -> None:
              f"Wall time per env step: {args.batch / untraced['steps_per_s'] * 1e3:.2f} ms untraced (median of "
              f"{args.repeats} runs of {args.steps} steps, as bench_env.py: {untraced['steps_per_s']:,.0f} env steps/s), "
              f"{traced / env_steps * 1e3:.2f} ms under the profiler. Compile {job.compile_s:.0f} s. Trace: {path}", ""]
-    lines += summarise_trace(path, env_steps, args.top)
+    data = jax.profiler.ProfileData.from_file(path)  # read once for both tables
+    lines += summarise_trace(data, env_steps, args.top)
     lines += ["", "Kernel time per MJX stage (the two innermost stage scopes of each kernel's instruction):", ""]
-    lines += summarise_stages(path, hlo_op_names(job.compiled.as_text()), env_steps)
+    lines += summarise_stages(data, hlo_op_names(job.compiled.as_text()), env_steps)
     finish_report(lines, args.out)
 
 

@@ -31,7 +31,7 @@ planes { id: 2 name: "/host:CPU"
 def test_the_summary_counts_sums_and_unions_each_line_per_env_step(tmp_path):
     path = tmp_path / "t.xplane.pb"
     path.write_bytes(ProfileData.text_proto_to_serialized_xspace(TRACE))
-    rows = profile_env_step.summarise_trace(str(path), env_steps=2, top=2)
+    rows = profile_env_step.summarise_trace(ProfileData.from_file(str(path)), env_steps=2, top=2)
     assert len(rows) == 3, rows  # header, rule, the one stream: the python line is left out
     cells = [c.strip() for c in rows[2].strip("|").split("|")]
     # 3 events, 2 + 3 + 1 = 6 µs summed, union [1, 5) + [11, 12) = 5 µs busy; all per env step (2)
@@ -98,7 +98,8 @@ def test_stage_of_takes_the_two_innermost_stage_scopes():
 def test_the_stage_table_attributes_kernels_by_tf_op_then_hlo_op_then_kernel_name(tmp_path):
     path = tmp_path / "t.xplane.pb"
     path.write_bytes(ProfileData.text_proto_to_serialized_xspace(STAGE_TRACE))
-    rows = profile_env_step.summarise_stages(str(path), profile_env_step.hlo_op_names(HLO_TEXT), env_steps=2)
+    rows = profile_env_step.summarise_stages(ProfileData.from_file(str(path)),
+                                             profile_env_step.hlo_op_names(HLO_TEXT), env_steps=2)
     table = {cells[0]: cells[1:] for cells in
              ([c.strip() for c in row.strip("|").split("|")] for row in rows[2:])}
     # per env step (2): kernels, µs, share of the 10 µs of kernels; sorted by time
