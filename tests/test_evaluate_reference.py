@@ -36,12 +36,13 @@ def test_a_reference_option_changes_the_simulation_and_a_wrong_name_is_refused()
 
 
 def test_transfer_sim_options_set_simconfig_fields_by_their_type_and_refuse_the_rest():
-    sim = sim_config(["solver_iterations=1", "hand_self_collisions=false", "cone=elliptic"])
-    assert (sim.solver_iterations, sim.hand_self_collisions, sim.cone) == (1, False, "elliptic")
+    sim = sim_config(["solver_iterations=1", "hand_self_collisions=false", "cone=elliptic", "solver=cg"])
+    assert (sim.solver_iterations, sim.hand_self_collisions, sim.cone, sim.solver) == (1, False, "elliptic", "cg")
     assert sim.ls_iterations == SimConfig().ls_iterations
     assert sim_config([]) == SimConfig()
-    for item, message in [("solver=1", "unknown field 'solver'"), ("solver_iterations=1.5", "takes an integer"),
-                          ("hand_self_collisions=maybe", "takes true or false"), ("cone=round", "cone must be")]:
+    for item, message in [("solvers=1", "unknown field 'solvers'"), ("solver_iterations=1.5", "takes an integer"),
+                          ("hand_self_collisions=maybe", "takes true or false"), ("cone=round", "cone must be"),
+                          ("solver=lu", "solver must be")]:
         with pytest.raises(ValueError, match=message):
             sim_config([item])
 

@@ -111,10 +111,16 @@ class SimConfig:
     # hand self-collision pairs (condim 1, frictionless, as shipped) become condim 3 with MuJoCo's least friction
     # (RESULTS.md: dropping them instead took hammer's one-step parity from 1.5e-3 to 2.0e-2; this keeps 1.4e-3).
     cone: str = "pyramidal"
+    # "newton" (shipped) or "cg": MuJoCo's conjugate-gradient solver needs no Hessian, so no batched Cholesky of
+    # it per iteration (RESULTS.md, "One env step at the IRL run's batch": the Cholesky and triangular-solve
+    # kernels are among the costliest of a small-batch step), at the price of slower convergence per iteration.
+    solver: str = "newton"
 
     def __post_init__(self):
         if self.cone not in ("pyramidal", "elliptic"):
             raise ValueError(f"cone must be 'pyramidal' or 'elliptic', got {self.cone!r}")
+        if self.solver not in ("newton", "cg"):
+            raise ValueError(f"solver must be 'newton' or 'cg', got {self.solver!r}")
 
 
 def reference_model(task: str) -> mujoco.MjModel:
@@ -223,6 +229,7 @@ def build_model(
     spec.option.iterations = sim.solver_iterations
     spec.option.ls_iterations = sim.ls_iterations
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC if sim.cone == "elliptic" else mujoco.mjtCone.mjCONE_PYRAMIDAL
+    spec.option.solver = mujoco.mjtSolver.mjSOL_CG if sim.solver == "cg" else mujoco.mjtSolver.mjSOL_NEWTON
     if sim.max_contact_points >= 0:
         spec.add_numeric(name="max_contact_points", data=[sim.max_contact_points])  # read by MJX's collision
     if sim.max_geom_pairs >= 0:
