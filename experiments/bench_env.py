@@ -46,10 +46,9 @@ VARIANTS = {
     # MJX's broad phase cull (SimConfig.max_geom_pairs): the larger groups' narrow phase on 8 or 12 pairs only
     "max_geom_pairs=8": {"max_geom_pairs": 8},
     "max_geom_pairs=12": {"max_geom_pairs": 12},
-    # MuJoCo's CG solver (SimConfig.solver): no Hessian Cholesky per iteration, but more iterations to converge
-    "cg solver": {"solver": "cg"},
-    "cg solver 8 iterations": {"solver": "cg", "solver_iterations": 8},
-    "cg solver 12 iterations": {"solver": "cg", "solver_iterations": 12},
+    # MuJoCo's CG solver (SimConfig.solver): no Hessian Cholesky per iteration, but more iterations to converge;
+    # the released experts need 16 of them in MJX (4 and 8 lose them: RESULTS.md, "The CG solver")
+    "cg solver 16 iterations": {"solver": "cg", "solver_iterations": 16},
     # the candidate noslip stand-in (RESULTS.md, door transfer); its self-collisions are condim 3
     "elliptic cones": {"cone": "elliptic"},
     "elliptic cones, no hand self-collisions": {"cone": "elliptic", "hand_self_collisions": False},

@@ -113,14 +113,17 @@ def hlo_op_names(hlo_text: str) -> dict[str, str]:
 
 
 def event_op_name(name: str, stats: dict[str, str], op_names: dict[str, str]) -> str | None:
-    """A traced event's ``op_name``: its ``tf_op`` stat (JAX's op name, which GPU kernels carry), else its ``hlo_op``
-    stat's or else its own name's instruction; None for an event of no instruction (a library's internal kernel)."""
-    if stats.get("tf_op"):
-        return stats["tf_op"]
-    for key in (stats.get("hlo_op"), name):
+    """A traced event's ``op_name``: its own name's instruction (XLA names a fusion's kernel after it), else its
+    ``hlo_op`` stat's instruction, else its ``tf_op`` stat (JAX's op name); None for an event of no instruction (a
+    library's kernel). The kernel's own name comes first because a kernel run from an XLA command buffer (on by
+    default on the GPU) carries the command buffer's name in ``hlo_op`` and ``tf_op``, not its own instruction's
+    (xprof issues 2544 and 3070; the 2026-12-24 H200 trace put every kernel "outside mjx.step" that way); a
+    ``tf_op`` that names a command buffer is no instruction."""
+    for key in (name, stats.get("hlo_op")):
         if key and key in op_names:
             return op_names[key]
-    return None
+    tf_op = stats.get("tf_op", "")
+    return tf_op if tf_op and not tf_op.startswith("command_buffer") else None
 
 
 def summarise_stages(data: jax.profiler.ProfileData, op_names: dict[str, str], env_steps: int) -> list[str]:

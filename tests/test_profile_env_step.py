@@ -52,20 +52,22 @@ def test_busy_time_is_the_length_of_the_union_of_the_intervals():
 
 
 # The same stream with the stats a GPU kernel carries: the first kernel names its JAX op (tf_op), the second only
-# its HLO instruction (hlo_op), the third neither (its own name is the instruction's, as XLA names fusion kernels),
-# and a library kernel names nothing the program's text holds.
+# its HLO instruction (hlo_op), the third's own name is the instruction's (as XLA names fusion kernels) while its
+# stats name the command buffer it ran from, and a library kernel run from a command buffer names nothing the
+# program's text holds.
 STAGE_TRACE = """
 planes { id: 1 name: "/device:GPU:0"
   lines { id: 1 name: "Stream #7" timestamp_ns: 1000
     events { metadata_id: 1 offset_ps: 0 duration_ps: 2000000
              stats { metadata_id: 1 str_value: "jit(run)/while/body/step/forward/solve/while/body/_linesearch/mul" } }
     events { metadata_id: 2 offset_ps: 3000000 duration_ps: 3000000 stats { metadata_id: 2 str_value: "fusion.7" } }
-    events { metadata_id: 3 offset_ps: 7000000 duration_ps: 1000000 }
-    events { metadata_id: 4 offset_ps: 9000000 duration_ps: 4000000 }
+    events { metadata_id: 3 offset_ps: 7000000 duration_ps: 1000000
+             stats { metadata_id: 1 str_value: "command_buffer_2" } stats { metadata_id: 2 str_value: "command_buffer_2" } }
+    events { metadata_id: 4 offset_ps: 9000000 duration_ps: 4000000 stats { metadata_id: 1 str_value: "command_buffer_2" } }
   }
   event_metadata { key: 1 value { id: 1 name: "loop_multiply_fusion" } }
   event_metadata { key: 2 value { id: 2 name: "input_reduce_fusion_3" } }
-  event_metadata { key: 3 value { id: 3 name: "input_reduce_fusion_4" } }
+  event_metadata { key: 3 value { id: 3 name: "loop_add_fusion_2" } }
   event_metadata { key: 4 value { id: 4 name: "batch_trsm_left_kernel" } }
   stat_metadata { key: 1 value { id: 1 name: "tf_op" } }
   stat_metadata { key: 2 value { id: 2 name: "hlo_op" } }
@@ -76,6 +78,7 @@ HLO_TEXT = """
   %fusion.7 = f32[200,33]{1,0} fusion(%p.1), kind=kInput, calls=%fc.7, metadata={op_name="jit(run)/while/body/step/forward/fwd_position/collision/reduce_sum" stack_frame_id=3}
   ROOT %input_reduce_fusion.4 = f32[200]{0} fusion(%p.2), kind=kInput, metadata={op_name="jit(run)/while/body/obs/sub"}
   %p.1 = f32[200,33]{1,0} parameter(0)
+  %loop_add_fusion.2 = f32[200,33]{1,0} fusion(%p.1), kind=kLoop, metadata={op_name="jit(run)/while/body/step/forward/solve/while/body/_update_gradient/add"}
 """
 
 
@@ -95,7 +98,7 @@ def test_stage_of_takes_the_two_innermost_stage_scopes():
     assert profile_env_step.stage_of("jit(run)/while/body/obs/sub") == "outside mjx.step"
 
 
-def test_the_stage_table_attributes_kernels_by_tf_op_then_hlo_op_then_kernel_name(tmp_path):
+def test_the_stage_table_attributes_kernels_by_kernel_name_then_hlo_op_then_tf_op_never_a_command_buffer(tmp_path):
     path = tmp_path / "t.xplane.pb"
     path.write_bytes(ProfileData.text_proto_to_serialized_xspace(STAGE_TRACE))
     rows = profile_env_step.summarise_stages(ProfileData.from_file(str(path)),
@@ -106,8 +109,9 @@ def test_the_stage_table_attributes_kernels_by_tf_op_then_hlo_op_then_kernel_nam
     assert table == {"no instruction found": ["0.5", "2.0", "40.0%"],
                      "fwd_position/collision": ["0.5", "1.5", "30.0%"],
                      "solve/_linesearch": ["0.5", "1.0", "20.0%"],
-                     "outside mjx.step": ["0.5", "0.5", "10.0%"]}
-    assert list(table) == ["no instruction found", "fwd_position/collision", "solve/_linesearch", "outside mjx.step"]
+                     "solve/_update_gradient": ["0.5", "0.5", "10.0%"]}
+    assert list(table) == ["no instruction found", "fwd_position/collision", "solve/_linesearch",
+                           "solve/_update_gradient"]
 
 
 def test_stage_scopes_name_the_stages_of_an_mjx_step_and_are_removed_after():

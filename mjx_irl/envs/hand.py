@@ -113,7 +113,8 @@ class SimConfig:
     cone: str = "pyramidal"
     # "newton" (shipped) or "cg": MuJoCo's conjugate-gradient solver needs no Hessian, so no batched Cholesky of
     # it per iteration (RESULTS.md, "One env step at the IRL run's batch": the Cholesky and triangular-solve
-    # kernels are among the costliest of a small-batch step), at the price of slower convergence per iteration.
+    # kernels are among the costliest of a small-batch step), at the price of slower convergence: the released
+    # experts need 16 CG iterations in MJX, against 4 Newton ones (RESULTS.md, "The CG solver").
     solver: str = "newton"
 
     def __post_init__(self):
