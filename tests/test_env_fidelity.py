@@ -282,6 +282,16 @@ def test_door_stays_shut_until_the_latch_is_turned(latch):
             assert ref_hinge > 1.0 and hinge > 1.0, (seed, ref_hinge, hinge)
 
 
+def test_the_solver_option_reaches_the_compiled_model_and_newton_stays_the_default():
+    """``SimConfig(solver="cg")`` is MuJoCo's CG solver in the model MJX is given; the default is the shipped
+    Newton solver (the released experts need 16 CG iterations in MJX against 4 Newton ones: RESULTS.md)."""
+    assert make("hammer").mj_model.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    cg = make("hammer", SimConfig(solver="cg", solver_iterations=16)).mj_model.opt
+    assert (cg.solver, cg.iterations) == (mujoco.mjtSolver.mjSOL_CG, 16)
+    with pytest.raises(ValueError, match="solver must be 'newton' or 'cg'"):
+        SimConfig(solver="pgs")
+
+
 def test_unknown_task_lists_the_four():
     with pytest.raises(ValueError, match="hammer, door, pen, relocate"):
         make("hamer")
