@@ -47,7 +47,7 @@ VARIANTS = {
     "max_geom_pairs=8": {"max_geom_pairs": 8},
     "max_geom_pairs=12": {"max_geom_pairs": 12},
     # MuJoCo's CG solver (SimConfig.solver): no Hessian Cholesky per iteration, but more iterations to converge;
-    # the released experts need 16 of them in MJX (4 and 8 lose them: RESULTS.md, "The CG solver")
+    # the released experts need 16 of them in MJX (4 and 8 lose them: RESULTS.md, "MuJoCo's CG solver in MJX")
     "cg solver 16 iterations": {"solver": "cg", "solver_iterations": 16},
     # the candidate noslip stand-in (RESULTS.md, door transfer); its self-collisions are condim 3
     "elliptic cones": {"cone": "elliptic"},

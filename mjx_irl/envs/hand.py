@@ -114,7 +114,7 @@ class SimConfig:
     # "newton" (shipped) or "cg": MuJoCo's conjugate-gradient solver needs no Hessian, so no batched Cholesky of
     # it per iteration (RESULTS.md, "One env step at the IRL run's batch": the Cholesky and triangular-solve
     # kernels are among the costliest of a small-batch step), at the price of slower convergence: the released
-    # experts need 16 CG iterations in MJX, against 4 Newton ones (RESULTS.md, "The CG solver").
+    # experts need 16 CG iterations in MJX, against 4 Newton ones (RESULTS.md, "MuJoCo's CG solver in MJX").
     solver: str = "newton"
 
     def __post_init__(self):
