@@ -15,8 +15,10 @@ unless ``--xla_enable_command_buffers_during_profiling=true`` is in ``XLA_FLAGS`
 A second table gives each MJX stage's share of the kernels: the program is compiled with named scopes around the
 stage functions of ``mujoco.mjx._src`` that ``mjx.step`` calls (``MJX_STAGES``, added for this program only), so
 each optimised HLO instruction's ``op_name`` names its stage, and each traced kernel is mapped to its instruction
-through the trace's ``tf_op`` or ``hlo_op`` stat or, failing both, its own name. Which stages grow with the batch
-is what a sweep (1600 envs) and a large batch (8192) pay for beyond the fixed cost.
+through its own name (XLA names a fusion's kernel after the fusion) or its ``hlo_op`` stat or, failing both, its
+``tf_op`` stat (``event_op_name``). A third table lists the costliest kernels with those stats, to check the
+mapping. Which stages grow with the batch is what a sweep (1600 envs) and a large batch (8192) pay for beyond the
+fixed cost.
 """
 
 from __future__ import annotations
@@ -115,10 +117,10 @@ def hlo_op_names(hlo_text: str) -> dict[str, str]:
 def event_op_name(name: str, stats: dict[str, str], op_names: dict[str, str]) -> str | None:
     """A traced event's ``op_name``: its own name's instruction (XLA names a fusion's kernel after it), else its
     ``hlo_op`` stat's instruction, else its ``tf_op`` stat (JAX's op name); None for an event of no instruction (a
-    library's kernel). The kernel's own name comes first because a kernel run from an XLA command buffer (on by
-    default on the GPU) carries the command buffer's name in ``hlo_op`` and ``tf_op``, not its own instruction's
-    (xprof issues 2544 and 3070; the 2026-12-24 H200 trace put every kernel "outside mjx.step" that way); a
-    ``tf_op`` that names a command buffer is no instruction."""
+    library's kernel). The kernel's own name comes first: read by ``tf_op`` first, the 2026-12-24 H200 trace put
+    every kernel "outside mjx.step", and what its stats held was not kept (``summarise_kernel_attribution`` now
+    reports it). A likely cause: xprof issues 2544 and 3070 report that a kernel run from an XLA command buffer
+    carries the command buffer's name, not its instruction's; so a ``tf_op`` that names one is no instruction."""
     for key in (name, stats.get("hlo_op")):
         if key and key in op_names:
             return op_names[key]
@@ -126,17 +128,14 @@ def event_op_name(name: str, stats: dict[str, str], op_names: dict[str, str]) ->
     return tf_op if tf_op and not tf_op.startswith("command_buffer") else None
 
 
-def summarise_stages(data: jax.profiler.ProfileData, op_names: dict[str, str], env_steps: int) -> list[str]:
-    """Markdown lines: per MJX stage (``stage_of``), kernels and µs per env step and share of the kernel time.
-
-    The events are those of the trace's ``/device:`` planes; a trace without any (a CPU run) uses the events that
-    name an HLO instruction, less control flow (``ENCLOSING_OPS``), whose events enclose their body's.
-    """
+def kernel_events(data: jax.profiler.ProfileData):
+    """(name, stats, duration in ns) of each kernel of the trace: the events of its ``/device:`` planes, or, for a
+    trace without any (a CPU run), the events that name an HLO instruction, less control flow (``ENCLOSING_OPS``),
+    whose events enclose their body's."""
     planes = [plane for plane in data.planes if plane.name.startswith("/device:")]
     on_device = bool(planes)
     if not on_device:
         planes = [plane for plane in data.planes if plane.name.startswith("/host:")]
-    totals = collections.defaultdict(lambda: [0.0, 0])
     for plane in planes:
         for line in plane.lines:
             if line.name.startswith(SKIPPED_LINES):
@@ -145,14 +144,43 @@ def summarise_stages(data: jax.profiler.ProfileData, op_names: dict[str, str], e
                 stats = {key: str(value) for key, value in event.stats}
                 if not on_device and ("hlo_op" not in stats or stats["hlo_op"].startswith(ENCLOSING_OPS)):
                     continue
-                op_name = event_op_name(event.name, stats, op_names)
-                stage = stage_of(op_name) if op_name is not None else "no instruction found"
-                totals[stage][0] += event.duration_ns
-                totals[stage][1] += 1
+                yield event.name, stats, event.duration_ns
+
+
+def summarise_stages(data: jax.profiler.ProfileData, op_names: dict[str, str], env_steps: int) -> list[str]:
+    """Markdown lines: per MJX stage (``stage_of``) of ``kernel_events``, kernels and µs per env step and share of
+    the kernel time."""
+    totals = collections.defaultdict(lambda: [0.0, 0])
+    for name, stats, duration in kernel_events(data):
+        op_name = event_op_name(name, stats, op_names)
+        stage = stage_of(op_name) if op_name is not None else "no instruction found"
+        totals[stage][0] += duration
+        totals[stage][1] += 1
     whole = sum(ns for ns, _ in totals.values()) or 1.0
     lines = ["| MJX stage | kernels per env step | µs per env step | share |", "|---|---:|---:|---:|"]
     for stage, (ns, count) in sorted(totals.items(), key=lambda item: -item[1][0]):
         lines.append(f"| {stage} | {count / env_steps:.1f} | {ns / 1e3 / env_steps:.1f} | {ns / whole:.1%} |")
+    return lines
+
+
+def summarise_kernel_attribution(data: jax.profiler.ProfileData, op_names: dict[str, str], env_steps: int,
+                                 top: int) -> list[str]:
+    """Markdown lines: the ``top`` costliest kernel names of ``kernel_events`` with the ``hlo_op`` and ``tf_op``
+    stats of their first event and the stage they were given, so a report shows what the trace's stats held (the
+    2026-12-24 H200 trace gave every kernel "outside mjx.step", and what its stats held was not kept)."""
+    totals = collections.defaultdict(lambda: [0.0, 0, None])
+    for name, stats, duration in kernel_events(data):
+        entry = totals[name]
+        entry[0] += duration
+        entry[1] += 1
+        if entry[2] is None:
+            entry[2] = stats
+    lines = ["| kernel | µs per env step | count per env step | hlo_op | tf_op | stage |", "|---|---:|---:|---|---|---|"]
+    for name, (ns, count, stats) in sorted(totals.items(), key=lambda item: -item[1][0])[:top]:
+        op_name = event_op_name(name, stats, op_names)
+        stage = stage_of(op_name) if op_name is not None else "no instruction found"
+        lines.append(f"| `{name[:60]}` | {ns / 1e3 / env_steps:.1f} | {count / env_steps:.1f} | "
+                     f"`{stats.get('hlo_op', '')[:60]}` | `{stats.get('tf_op', '')[-80:]}` | {stage} |")
     return lines
 
 
@@ -238,7 +266,10 @@ def main() -> None:
     data = jax.profiler.ProfileData.from_file(path)  # read once for both tables
     lines += summarise_trace(data, env_steps, args.top)
     lines += ["", "Kernel time per MJX stage (the two innermost stage scopes of each kernel's instruction):", ""]
-    lines += summarise_stages(data, hlo_op_names(job.compiled.as_text()), env_steps)
+    op_names = hlo_op_names(job.compiled.as_text())
+    lines += summarise_stages(data, op_names, env_steps)
+    lines += ["", "The costliest kernels, the stats of their first event and the stage given them:", ""]
+    lines += summarise_kernel_attribution(data, op_names, env_steps, top=3 * args.top)
     finish_report(lines, args.out)
 
 

@@ -114,6 +114,21 @@ def test_the_stage_table_attributes_kernels_by_kernel_name_then_hlo_op_then_tf_o
                            "solve/_update_gradient"]
 
 
+def test_the_attribution_table_shows_each_costliest_kernels_stats_and_stage(tmp_path):
+    path = tmp_path / "t.xplane.pb"
+    path.write_bytes(ProfileData.text_proto_to_serialized_xspace(STAGE_TRACE))
+    rows = profile_env_step.summarise_kernel_attribution(ProfileData.from_file(str(path)),
+                                                         profile_env_step.hlo_op_names(HLO_TEXT), env_steps=2, top=3)
+    cells = [[c.strip() for c in row.strip("|").split("|")] for row in rows[2:]]
+    # the three costliest of the four kernels, by time per env step (2): 4, 3 and 2 µs
+    assert [c[:3] for c in cells] == [["`batch_trsm_left_kernel`", "2.0", "0.5"],
+                                      ["`input_reduce_fusion_3`", "1.5", "0.5"],
+                                      ["`loop_multiply_fusion`", "1.0", "0.5"]]
+    assert cells[0][3:] == ["``", "`command_buffer_2`", "no instruction found"]
+    assert cells[1][3:] == ["`fusion.7`", "``", "fwd_position/collision"]
+    assert cells[2][4:] == ["`jit(run)/while/body/step/forward/solve/while/body/_linesearch/mul`", "solve/_linesearch"]
+
+
 def test_stage_scopes_name_the_stages_of_an_mjx_step_and_are_removed_after():
     import jax
     import mujoco
