@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_irl import run as run_cli
+from mjx_irl import runlog
 from mjx_irl.cli import UsageError
 from mjx_irl.demos import DemoError
 from mjx_irl.envs import env_class
@@ -120,7 +121,7 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     for axis in (reward_axis, success_axis):
         axis.grid(alpha=0.3)
     figure.suptitle(title)
-    figure.savefig(path, dpi=110)
+    runlog.save_figure_atomically(figure, path)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -455,13 +455,22 @@ def aggregate_curves(
 
 
 def save_figure_atomically(figure, out_png: Path) -> None:
-    """Writes a matplotlib ``Figure`` (no pyplot state) as a PNG at 100 dpi, replacing ``out_png`` atomically."""
+    """Writes a matplotlib ``Figure`` (no pyplot state) as a PNG at 100 dpi, replacing ``out_png`` atomically.
+
+    The PNG holds a 256-colour palette, not RGBA: line plots and shaded bands on white look the same and take
+    about a third of the bytes (284 KB -> 100 KB for a four-panel comparison), and archived run directories
+    travel to the GPU machine under a 64 MiB cap (experiments/RESULTS.md, "Next GPU session")."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
 
     FigureCanvasAgg(figure)
+    rendered = io.BytesIO()
+    figure.savefig(rendered, format="png", dpi=100)
+    rendered.seek(0)
+    image = Image.open(rendered).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
     out_png.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_png.with_name(f".{out_png.name}.tmp-{os.getpid()}")
-    figure.savefig(tmp, format="png", dpi=100)
+    image.save(tmp, format="png", optimize=True)
     os.replace(tmp, out_png)
 
 

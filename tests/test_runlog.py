@@ -344,6 +344,35 @@ def test_plot_sweep_and_curves_write_pngs(tmp_path):
     assert imread(single / "curves.png").shape[:2] == (320, 450)
 
 
+def test_saved_figures_are_palette_pngs_that_look_like_the_rendered_figure(tmp_path):
+    """``save_figure_atomically`` writes a 256-colour palette PNG (a third of RGBA's bytes, for the GPU machine's
+    carry cap); decoded, it matches the figure as Agg renders it except for colours the palette rounds."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from PIL import Image
+
+    figure = Figure(figsize=(4.5, 3.2))
+    axis = figure.add_subplot()
+    x = np.linspace(0, 1, 200)
+    for shift in range(6):  # six lines with shaded bands, as in a sweep's curves
+        axis.plot(x, np.sin(6 * x + shift) + shift, label=f"config {shift}")
+        axis.fill_between(x, np.sin(6 * x + shift) + shift - 0.3, np.sin(6 * x + shift) + shift + 0.3, alpha=0.2)
+    axis.legend()
+    canvas = FigureCanvasAgg(figure)
+    figure.set_dpi(100)
+    canvas.draw()
+    rendered = np.asarray(canvas.buffer_rgba())[..., :3].astype(np.int16)
+    out = tmp_path / "plots" / "figure.png"
+    runlog.save_figure_atomically(figure, out)
+    with Image.open(out) as image:
+        assert image.mode == "P" and image.size == (450, 320)
+        decoded = np.asarray(image.convert("RGB")).astype(np.int16)
+    error = np.abs(decoded - rendered).max(axis=-1)
+    # measured (2026-12-24): mean 0.39, 99th percentile 11 of 255, the largest at anti-aliased edges
+    assert error.mean() < 1.0 and np.percentile(error, 99) < 16, (error.mean(), np.percentile(error, 99))
+    assert sorted(p.name for p in out.parent.iterdir()) == ["figure.png"]  # no temporary file left
+
+
 def test_line_colors_distinct_beyond_the_default_cycle():
     import matplotlib
 
