@@ -139,8 +139,9 @@ def main() -> None:
     parser.add_argument("--variant-names", help="comma-separated subset of VARIANTS (default: all)")
     # H100, 2026-12-14 (RESULTS.md): 2 env programs compiled together in 69 s, but 22 on 16 threads did not finish
     # in 430 s, nor 5 training steps on 8 threads in 510 s (XLA autotunes on the one GPU). Keep this small.
-    parser.add_argument("--compile-workers", type=int, default=2, help="programs compiled at once (default: 2; on one GPU, 4 compiled none of 8 programs in 330 s, "
-                             "2026-12-24, RESULTS.md)")
+    parser.add_argument("--compile-workers", type=int, default=2,
+                        help="programs compiled at once (default: 2; on one GPU, 4 compiled none of 8 programs in "
+                             "330 s, 2026-12-24, RESULTS.md)")
     parser.add_argument("--reference", action="store_true", help="time the reference CPU env on one core")
     parser.add_argument("--out", help="append the Markdown table to this file")
     args = parser.parse_args()

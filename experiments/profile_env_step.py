@@ -128,6 +128,12 @@ def event_op_name(name: str, stats: dict[str, str], op_names: dict[str, str]) ->
     return tf_op if tf_op and not tf_op.startswith("command_buffer") else None
 
 
+def event_stage(name: str, stats: dict[str, str], op_names: dict[str, str]) -> str:
+    """The MJX stage (``stage_of``) of a traced event's instruction (``event_op_name``), or "no instruction found"."""
+    op_name = event_op_name(name, stats, op_names)
+    return stage_of(op_name) if op_name is not None else "no instruction found"
+
+
 def kernel_events(data: jax.profiler.ProfileData):
     """(name, stats, duration in ns) of each kernel of the trace: the events of its ``/device:`` planes, or, for a
     trace without any (a CPU run), the events that name an HLO instruction, less control flow (``ENCLOSING_OPS``),
@@ -152,8 +158,7 @@ def summarise_stages(data: jax.profiler.ProfileData, op_names: dict[str, str], e
     the kernel time."""
     totals = collections.defaultdict(lambda: [0.0, 0])
     for name, stats, duration in kernel_events(data):
-        op_name = event_op_name(name, stats, op_names)
-        stage = stage_of(op_name) if op_name is not None else "no instruction found"
+        stage = event_stage(name, stats, op_names)
         totals[stage][0] += duration
         totals[stage][1] += 1
     whole = sum(ns for ns, _ in totals.values()) or 1.0
@@ -175,10 +180,10 @@ def summarise_kernel_attribution(data: jax.profiler.ProfileData, op_names: dict[
         entry[1] += 1
         if entry[2] is None:
             entry[2] = stats
-    lines = ["| kernel | µs per env step | count per env step | hlo_op | tf_op | stage |", "|---|---:|---:|---|---|---|"]
+    lines = ["| kernel | µs per env step | count per env step | hlo_op | tf_op | stage |",
+             "|---|---:|---:|---|---|---|"]
     for name, (ns, count, stats) in sorted(totals.items(), key=lambda item: -item[1][0])[:top]:
-        op_name = event_op_name(name, stats, op_names)
-        stage = stage_of(op_name) if op_name is not None else "no instruction found"
+        stage = event_stage(name, stats, op_names)
         lines.append(f"| `{name[:60]}` | {ns / 1e3 / env_steps:.1f} | {count / env_steps:.1f} | "
                      f"`{stats.get('hlo_op', '')[:60]}` | `{stats.get('tf_op', '')[-80:]}` | {stage} |")
     return lines
