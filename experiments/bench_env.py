@@ -35,8 +35,8 @@ VARIANTS = {
     "no contact cap": {"max_contact_points": -1},
     "contact cap 24": {"max_contact_points": 24},
     "contact cap 16": {"max_contact_points": 16},
-    "ls_iterations=12": {"ls_iterations": 12},  # the default until 2026-12-15 (6 now: RESULTS.md)
-    "ls_iterations=4": {"ls_iterations": 4},  # matched 12 within 6e-8 in short CPU rollouts (RESULTS.md)
+    "ls_iterations=12": {"ls_iterations": 12},  # the default until 2026-12-15 (4 now: RESULTS.md)
+    "ls_iterations=6": {"ls_iterations": 6},  # the default from 2026-12-15 to 2026-12-24 (RESULTS.md, "Line search 4")
     # one Newton iteration less per physics step: at 3 the released hammer and door experts and our relocate policy
     # keep their MJX success, our pen policy drops from 84 % to 68 % (2 loses the experts, 1 diverges: RESULTS.md,
     # "Small batches"); these tell how the small-batch time scales with the solver loop

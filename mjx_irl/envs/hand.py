@@ -92,10 +92,11 @@ class SimConfig:
     """Solver settings. Defaults come from ../shared/notes/mjx-adroit-findings.md and experiments/RESULTS.md."""
 
     solver_iterations: int = 4  # findings: 4 Newton iterations suffice for all DAPG experts (shipped: 20)
-    # RESULTS.md "Fewer line-search iterations": in MJX, 6 gives the results of 12 (parity tests, the released
-    # experts; CPU MuJoCo's line search differs: there 8 broke the hammer expert). MJX runs every one of them
-    # under vmap (a fixed-length scan), so fewer is less work. (Shipped: 50; findings note: 12.)
-    ls_iterations: int = 6
+    # RESULTS.md "Fewer line-search iterations" and "Line search 4": in MJX, 6 gives the results of 12 and 4 those
+    # of 6 (the one-step parity tests unchanged; the released experts and our relocate and pen policies keep their
+    # success; CPU MuJoCo's line search differs: there 8 broke the hammer expert). MJX runs every one of them under
+    # vmap (a fixed-length scan), so fewer is less work. (Shipped: 50; findings note: 12; 6 until 2026-12-24.)
+    ls_iterations: int = 4
     hand_self_collisions: bool = True  # the 19 finger-finger pairs the shipped model lists explicitly
     # ours (RESULTS.md, "contact cap"): at most this many contacts of each condim reach the solver, the deepest
     # first (MJX's ``max_contact_points``); the most ever active at once was 15 (hammer expert). -1: no cap.
