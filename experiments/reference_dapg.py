@@ -62,7 +62,7 @@ from planner_fidelity import MODELS, model_factory  # experiments/planner_fideli
 from report import git_commit  # experiments/report.py
 
 # run.py flags this script does not take: they concern MJX, sweeps or run.py's checkpoints.
-REFUSED_FLAGS = ("cone", "sweep", "sweep_chunk", "devices", "resume", "seeds", "preset", "cg_iterations")
+REFUSED_FLAGS = ("cone", "sim", "sweep", "sweep_chunk", "devices", "resume", "seeds", "preset", "cg_iterations")
 _mean_action, _log_prob = jax.jit(mean_action), jax.jit(log_prob)
 
 

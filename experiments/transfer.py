@@ -23,7 +23,7 @@ import json
 from pathlib import Path
 
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
-from mjx_irl.envs import SimConfig
+from mjx_irl.envs import sim_config
 from mjx_irl.evaluate import evaluate_mjx, evaluate_reference
 from planner_fidelity import MODELS, model_factory  # experiments/planner_fidelity.py
 
@@ -81,25 +81,6 @@ def main() -> None:
               flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
-
-
-def sim_config(items: list[str]) -> SimConfig:
-    """``SimConfig`` with the ``NAME=VALUE`` items set, each VALUE read as the type of that field's default."""
-    defaults = SimConfig()
-    fields = {f.name for f in dataclasses.fields(SimConfig)}
-    booleans = {"true": True, "1": True, "false": False, "0": False}
-    changes = {}
-    for item in items:
-        name, _, value = item.partition("=")
-        if name not in fields:
-            raise ValueError(f"--sim {item!r}: unknown field {name!r} (fields: {', '.join(sorted(fields))})")
-        kind = type(getattr(defaults, name))
-        try:
-            changes[name] = booleans[value.lower()] if kind is bool else kind(value)
-        except (KeyError, ValueError):
-            expected = {bool: "true or false", int: "an integer", float: "a number"}.get(kind, kind.__name__)
-            raise ValueError(f"--sim {item!r}: {name} takes {expected}") from None
-    return dataclasses.replace(defaults, **changes)
 
 
 if __name__ == "__main__":

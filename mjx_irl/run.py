@@ -120,6 +120,7 @@ class RunOptions:
       demos: absolute path of the demonstrations, None for none (npg).
       fixed_reward: absolute path of a reward export to train on, None to learn or use the env's.
       cone: the MJX contacts' friction cone (``SimConfig.cone``).
+      sim: ``((name, value), ...)``, the other ``SimConfig`` fields ``--sim`` set, sorted by name.
       demo_weight, demo_weight_decay: DAPG's lambda0 and lambda1 (``DAPGConfig``), None for its defaults.
       evaluation_episodes: mean-action episodes per iteration and member (``TrainConfig.evaluation_episodes``).
       bc_epochs: epochs of the behaviour-cloning warm start (``BCConfig.epochs``), None for its default.
@@ -159,6 +160,7 @@ class RunOptions:
     npg_step_size: float | None = None
     discriminator_loss_threshold: float | None = None  # runs before 2026-12-21's twentieth session: the default
     mask_shaping: bool | None = None  # runs before it masked h: from_json reads a missing entry as True
+    sim: tuple[tuple[str, Any], ...] = ()  # runs before 2026-12-24's thirtieth session: from_json, LEGACY_SIM
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunOptions:
@@ -168,7 +170,13 @@ class RunOptions:
         data["sweep"] = tuple((name, tuple(values)) for name, values in data["sweep"])
         if "mask_shaping" not in data and data["method"] in IRL_METHODS:
             data["mask_shaping"] = True  # what every IRL run before the entry existed did
+        data["sim"] = tuple((name, value) for name, value in data.get("sim", LEGACY_SIM))
         return cls(**data)
+
+
+# What a run started before ``--sim`` existed simulated, where today's SimConfig differs (6 line-search iterations
+# from 2026-12-15 to 2026-12-24: RESULTS.md, "Line search 4"), so that resuming it continues the same physics.
+LEGACY_SIM = (("ls_iterations", 6),)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -195,6 +203,8 @@ class RunConfig:
       train: the trainer's configuration.
       members: the members, in the order of the metrics rows and of the stacked state.
       chunk_size: members per compiled chunk (the checkpoint's state is a tuple of such chunks).
+      sim: the env's ``SimConfig`` with every default resolved (None for the test tasks), so that a resume
+        refuses a version whose MJX defaults have changed since the run started.
       package_version: mjx_irl's version.
     """
 
@@ -202,6 +212,7 @@ class RunConfig:
     train: train.TrainConfig
     members: tuple[Member, ...]
     chunk_size: int
+    sim: Any = None
     package_version: str = mjx_irl.__version__
 
     @property
@@ -222,6 +233,17 @@ def _int_at_least(text: str, minimum: int) -> int:
     if value < minimum:
         raise UsageError(f"must be at least {minimum}, got {value}")
     return value
+
+
+def _sim_item(text: str) -> tuple[str, Any]:
+    from mjx_irl.envs import sim_changes
+
+    _rejects(text.partition("=")[0] == "cone", f"--sim {text!r}: the friction cone is --cone")
+    try:
+        ((name, value),) = sim_changes([text]).items()
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    return name, value
 
 
 def _positive_int(text: str) -> int:
@@ -313,6 +335,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="friction cone of the MJX contacts. Default pyramidal (as shipped); elliptic (the hand "
              "self-collisions become near-frictionless condim 3) stands in for the reference's noslip, which MJX "
              "lacks (experiments/RESULTS.md, door transfer)")
+    add("--sim", type=_sim_item, action="append", metavar="NAME=VALUE",
+        help="set the MJX env's SimConfig.NAME to VALUE (repeatable), e.g. ls_iterations=6 (the default until "
+             "2026-12-24) or solver_iterations=3. Default: none, SimConfig's values (mjx_irl/envs/hand.py, each "
+             "with its source in experiments/RESULTS.md); the friction cone is --cone")
     add("--demo-weight", type=cli.validate_demo_weight, metavar="LAMBDA0",
         help=f"dapg: weight of the demonstrations in the policy gradient at iteration 0, lambda0 (>= 0). Default "
              f"{DAPGConfig.lambda0} (DAPG paper; the IRL authors' code and hand_dapg dapg.txt: 0.01)")
@@ -394,6 +420,7 @@ def _flags_given(args: argparse.Namespace) -> dict[str, Any]:
     given = {field.name: getattr(args, field.name, None) for field in dataclasses.fields(RunOptions)}
     given["seeds"] = args.seeds if args.seeds is not None else (args.seed,) if args.seed is not None else None
     given["sweep"] = tuple(args.sweep) if args.sweep is not None else None
+    given["sim"] = tuple(sorted(dict(args.sim).items())) if args.sim is not None else None
     given["demos"], given["fixed_reward"] = _absolute(args.demos), _absolute(args.fixed_reward)
     return {name: value for name, value in given.items() if value is not None}
 
@@ -469,6 +496,7 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         sweep_chunk=flags.get("sweep_chunk"),
         demos=demos,
         cone=flags.get("cone", "pyramidal"),
+        sim=flags.get("sim", ()),
         fixed_reward=fixed_reward,
         demo_weight=flags.get("demo_weight"),
         demo_weight_decay=flags.get("demo_weight_decay"),
@@ -553,14 +581,24 @@ def task_sizes(task: str) -> tuple[int, int]:
     return env.observation_size, env.action_size
 
 
-def make_env(task: str, cone: str = "pyramidal"):
+def sim_config_of(task: str, cone: str = "pyramidal", sim: tuple[tuple[str, Any], ...] = ()):
+    """The MJX settings of a run's env: ``SimConfig(cone=cone)`` with the ``sim`` fields set (RunOptions.sim);
+    None for the test tasks, which have none."""
+    if task in TEST_TASKS:
+        return None
+    from mjx_irl.envs import SimConfig
+
+    return SimConfig(cone=cone, **dict(sim))
+
+
+def make_env(task: str, cone: str = "pyramidal", sim: tuple[tuple[str, Any], ...] = ()):
     if task in TEST_TASKS:
         from mjx_irl.envs.point_mass import PointMass
 
         return PointMass()
-    from mjx_irl.envs import SimConfig, make
+    from mjx_irl.envs import make
 
-    return make(task, SimConfig(cone=cone))
+    return make(task, sim_config_of(task, cone, sim))
 
 
 def load_demo_set(options: RunOptions) -> DemoSet | None:
@@ -699,7 +737,7 @@ def build_trainer(options: RunOptions, demo_set: DemoSet | None, fixed_reward, c
     ``chunk_size`` None puts all members in one chunk (``compile_step`` may shrink it). ``env_sharding``
     splits each iteration's env batch over devices (``train.make_train``; single runs on several devices).
     """
-    env = make_env(options.task, options.cone)
+    env = make_env(options.task, options.cone, options.sim)
     config = train_config_of(options)
     demos = None if demo_set is None else train.demos_for_training(demo_set, env.episode_length)
     try:
@@ -709,7 +747,8 @@ def build_trainer(options: RunOptions, demo_set: DemoSet | None, fixed_reward, c
         raise UsageError(f"cannot build the trainer: {error}") from None
     members = members_of(options)
     run_config = RunConfig(options=options, train=config, members=members,
-                           chunk_size=min(chunk_size or len(members), len(members)))
+                           chunk_size=min(chunk_size or len(members), len(members)),
+                           sim=sim_config_of(options.task, options.cone, options.sim))
     keys = jnp.stack([jax.random.PRNGKey(member.seed) for member in members])
     return Trainer(run_config, env, init_fn, train_step, keys, member_hyperparams(config.irl, members))
 
@@ -905,9 +944,12 @@ def load_run_config(run_dir: str | Path) -> tuple[RunOptions, dict[str, Any]]:
         # Options and trainer fields added since the run started (cone, 2026-12-15; evaluation_episodes,
         # 2026-12-17; npg.cg_initial_guess and bc.exploration_std, 2026-12-18) take their defaults, which the
         # run had; nested configs are filled field by field.
+        # A run without "sim" (before 2026-12-24's thirtieth session) simulated what options.sim now says.
         trainer_defaults = runlog.config_to_json(train.TrainConfig())
+        sim = sim_config_of(options.task, options.cone, options.sim)
         return options, {**saved, "options": runlog.config_to_json(options),
-                         "train": _with_defaults(trainer_defaults, saved["train"])}
+                         "train": _with_defaults(trainer_defaults, saved["train"]),
+                         "sim": saved.get("sim", None if sim is None else runlog.config_to_json(sim))}
     except (ValueError, KeyError, TypeError) as error:
         raise UsageError(f"{config_json} is not a run configuration of this version ({error})") from None
 

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_irl.envs import SimConfig, make
+from mjx_irl.envs import SimConfig, make, sim_config
 from mjx_irl.envs.reference import make_reference, use_model
 from mjx_irl.evaluate import evaluate_mjx, evaluate_reference, noisy_policy, nonfinite_episodes
 from mjx_irl.rl.policy import PolicyConfig, init_policy, mean_action, sample_action, save_policy_npz
@@ -19,7 +19,6 @@ from mjx_irl.rl.policy import PolicyConfig, init_policy, mean_action, sample_act
 DOOR_EXPERT = Path(__file__).resolve().parents[2] / "shared" / "reference" / "dapg_policies" / "door.npz"
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 from planner_fidelity import model_factory  # noqa: E402  (experiments/transfer.py --reference-model)
-from transfer import sim_config  # noqa: E402  (experiments/transfer.py --sim)
 
 
 def test_a_reference_option_changes_the_simulation_and_a_wrong_name_is_refused():
@@ -35,7 +34,7 @@ def test_a_reference_option_changes_the_simulation_and_a_wrong_name_is_refused()
         evaluate_reference("door", DOOR_EXPERT, episodes=1, model_options={"gravity": 0})
 
 
-def test_transfer_sim_options_set_simconfig_fields_by_their_type_and_refuse_the_rest():
+def test_sim_options_set_simconfig_fields_by_their_type_and_refuse_the_rest():
     sim = sim_config(["solver_iterations=1", "hand_self_collisions=false", "cone=elliptic", "solver=cg"])
     assert (sim.solver_iterations, sim.hand_self_collisions, sim.cone, sim.solver) == (1, False, "elliptic", "cg")
     assert sim.ls_iterations == SimConfig().ls_iterations

@@ -74,6 +74,7 @@ def test_stop_and_resume_equals_the_uninterrupted_run_bit_for_bit(tmp_path, demo
     config = json.loads((out / "config.json").read_text())
     del config["options"]["cone"], config["options"]["evaluation_episodes"], config["train"]["evaluation_episodes"]
     del config["train"]["npg"]["cg_initial_guess"], config["train"]["bc"]["exploration_std"]
+    del config["options"]["sim"], config["sim"]  # (before 2026-12-24's thirtieth session)
     for name in ("exploration_std", "min_log_std", "cg_initial_guess", "cg_iterations", "npg_step_size",
                  "discriminator_loss_threshold"):  # (the last one from before 2026-12-21's twentieth session)
         del config["options"][name]

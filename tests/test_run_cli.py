@@ -9,6 +9,7 @@ identical files let every module hit the persistent compilation cache (tests/con
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -24,6 +25,7 @@ import pytest
 
 from mjx_irl import cli, run, runlog, train
 from mjx_irl.demos import DemoSet, save_demos
+from mjx_irl.envs import SimConfig
 from mjx_irl.envs.point_mass import PointMass
 import plot_layout
 
@@ -124,6 +126,23 @@ def test_cone_flag_reaches_the_env_and_old_configs_read_as_pyramidal():
     stored = runlog.config_to_json(default)
     del stored["cone"]  # a config.json written before the flag existed
     assert run.RunOptions.from_json(stored) == default
+
+
+def test_sim_flags_reach_the_env_and_the_config_and_old_configs_read_as_six_line_search_iterations():
+    parser = run.build_parser()
+    args = ["--task", "door", "--method", "dapg", "--sim", "solver_iterations=3", "--sim", "ls_iterations=6"]
+    options = run.resolve_options(parser.parse_args(args), None, "cpu")
+    assert options.sim == (("ls_iterations", 6), ("solver_iterations", 3))
+    env = run.make_env(options.task, options.cone, options.sim)
+    assert (env.mj_model.opt.ls_iterations, env.mj_model.opt.iterations) == (6, 3)
+    stored = runlog.config_to_json(options)
+    assert run.RunOptions.from_json(stored) == options
+    default = run.resolve_options(parser.parse_args(["--task", "door", "--method", "dapg"]), None, "cpu")
+    assert default.sim == () and run.make_env(default.task).mj_model.opt.ls_iterations == SimConfig().ls_iterations
+    stored = runlog.config_to_json(default)
+    del stored["sim"]  # a config.json written before the flag existed: the line search of its time
+    assert run.RunOptions.from_json(stored) == dataclasses.replace(default, sim=(("ls_iterations", 6),))
+    assert run.sim_config_of("door", "pyramidal", run.LEGACY_SIM).ls_iterations == 6
 
 
 def test_demo_weight_flags_reach_the_dapg_config_and_old_configs_keep_its_defaults():
@@ -347,6 +366,10 @@ BAD_INPUT = [
      ["--discriminator-loss-threshold", "must be > 0"]),
     ("zero cg iterations", ["--task", "door", "--cg-iterations", "0"], ["--cg-iterations", "at least 1"]),
     ("negative eval episodes", ["--task", "door", "--eval-episodes", "-1"], ["--eval-episodes", "at least 0"]),
+    ("sim unknown field", ["--task", "door", "--sim", "solvers=1"], ["--sim 'solvers=1'", "unknown field"]),
+    ("sim not an integer", ["--task", "door", "--sim", "ls_iterations=4.5"], ["ls_iterations takes an integer"]),
+    ("sim cone", ["--task", "door", "--sim", "cone=elliptic"], ["the friction cone is --cone"]),
+    ("sim bad solver", ["--task", "door", "--sim", "solver=lu"], ["solver must be 'newton' or 'cg'"]),
     ("no task", [], ["--task is required"]),
     ("resume without out", ["--task", "door", "--resume"], ["--resume needs --out"]),
     ("resume and overwrite", ["--task", "door", "--resume", "--overwrite", "--out", "{tmp}/r"], ["exclude"]),

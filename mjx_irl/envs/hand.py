@@ -41,7 +41,7 @@ import contextlib
 import dataclasses
 import io
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -123,6 +123,35 @@ class SimConfig:
             raise ValueError(f"cone must be 'pyramidal' or 'elliptic', got {self.cone!r}")
         if self.solver not in ("newton", "cg"):
             raise ValueError(f"solver must be 'newton' or 'cg', got {self.solver!r}")
+
+
+def sim_changes(items: Sequence[str]) -> dict[str, Any]:
+    """The ``SimConfig`` fields that ``NAME=VALUE`` items set, each VALUE read as the type of that field's default.
+
+    Raises:
+      ValueError: for an unknown field, a value of the wrong type, or one ``SimConfig`` refuses.
+    """
+    defaults = SimConfig()
+    fields = {f.name for f in dataclasses.fields(SimConfig)}
+    booleans = {"true": True, "1": True, "false": False, "0": False}
+    changes = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        if name not in fields:
+            raise ValueError(f"--sim {item!r}: unknown field {name!r} (fields: {', '.join(sorted(fields))})")
+        kind = type(getattr(defaults, name))
+        try:
+            changes[name] = booleans[value.lower()] if kind is bool else kind(value)
+        except (KeyError, ValueError):
+            expected = {bool: "true or false", int: "an integer", float: "a number"}.get(kind, kind.__name__)
+            raise ValueError(f"--sim {item!r}: {name} takes {expected}") from None
+    dataclasses.replace(defaults, **changes)  # SimConfig's own checks (cone, solver)
+    return changes
+
+
+def sim_config(items: Sequence[str]) -> SimConfig:
+    """``SimConfig`` with the ``NAME=VALUE`` items of ``sim_changes`` set (``--sim`` of run.py and transfer.py)."""
+    return dataclasses.replace(SimConfig(), **sim_changes(items))
 
 
 def reference_model(task: str) -> mujoco.MjModel:
