@@ -420,6 +420,10 @@ def _flags_given(args: argparse.Namespace) -> dict[str, Any]:
     given = {field.name: getattr(args, field.name, None) for field in dataclasses.fields(RunOptions)}
     given["seeds"] = args.seeds if args.seeds is not None else (args.seed,) if args.seed is not None else None
     given["sweep"] = tuple(args.sweep) if args.sweep is not None else None
+    if args.sim is not None:
+        names = [name for name, _ in args.sim]
+        repeated = sorted({name for name in names if names.count(name) > 1})
+        _rejects(bool(repeated), f"--sim given more than once for {', '.join(repeated)}")
     given["sim"] = tuple(sorted(dict(args.sim).items())) if args.sim is not None else None
     given["demos"], given["fixed_reward"] = _absolute(args.demos), _absolute(args.fixed_reward)
     return {name: value for name, value in given.items() if value is not None}
@@ -944,12 +948,17 @@ def load_run_config(run_dir: str | Path) -> tuple[RunOptions, dict[str, Any]]:
         # Options and trainer fields added since the run started (cone, 2026-12-15; evaluation_episodes,
         # 2026-12-17; npg.cg_initial_guess and bc.exploration_std, 2026-12-18) take their defaults, which the
         # run had; nested configs are filled field by field.
-        # A run without "sim" (before 2026-12-24's thirtieth session) simulated what options.sim now says.
+        # A run without "sim" (started before --sim existed) is taken to have simulated what options.sim now
+        # says (LEGACY_SIM: the line search of 2026-12-15 to 2026-12-24); SimConfig fields added since a run
+        # started take their defaults, like the trainer's.
         trainer_defaults = runlog.config_to_json(train.TrainConfig())
         sim = sim_config_of(options.task, options.cone, options.sim)
+        sim_json = None if sim is None else runlog.config_to_json(sim)
+        saved_sim = saved.get("sim", sim_json)
         return options, {**saved, "options": runlog.config_to_json(options),
                          "train": _with_defaults(trainer_defaults, saved["train"]),
-                         "sim": saved.get("sim", None if sim is None else runlog.config_to_json(sim))}
+                         "sim": saved_sim if sim_json is None or saved_sim is None
+                         else _with_defaults(sim_json, saved_sim)}
     except (ValueError, KeyError, TypeError) as error:
         raise UsageError(f"{config_json} is not a run configuration of this version ({error})") from None
 

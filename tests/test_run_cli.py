@@ -145,6 +145,28 @@ def test_sim_flags_reach_the_env_and_the_config_and_old_configs_read_as_six_line
     assert run.sim_config_of("door", "pyramidal", run.LEGACY_SIM).ls_iterations == 6
 
 
+def test_a_run_records_its_sim_settings_and_a_resume_fills_new_fields_but_sees_changed_ones(tmp_path):
+    parser = run.build_parser()
+    options = run.resolve_options(parser.parse_args(["--task", "door", "--method", "npg"]), None, "cpu")
+    trainer = run.build_trainer(options, None, None, None)
+    run_dir = runlog.RunDir(tmp_path)
+    saved = runlog.write_config(run_dir, trainer.config)
+    assert saved["sim"] == runlog.config_to_json(SimConfig())
+    rebuilt = runlog.config_to_json(trainer.config)
+
+    def differences(edit):
+        stored = json.loads(json.dumps(saved))
+        edit(stored)
+        run_dir.config_json.write_text(json.dumps(stored))
+        return runlog.config_differences(run.load_run_config(tmp_path)[1], rebuilt)
+
+    assert differences(lambda stored: None) == []
+    # A SimConfig field added after the run started (as solver was on 2026-12-24) takes its default ...
+    assert differences(lambda stored: stored["sim"].pop("solver")) == []
+    # ... but a default that changed since is seen, and --resume refuses it (run.prepare).
+    assert differences(lambda stored: stored["sim"].update(ls_iterations=6)) == ["sim.ls_iterations"]
+
+
 def test_demo_weight_flags_reach_the_dapg_config_and_old_configs_keep_its_defaults():
     from mjx_irl.rl.npg import DAPGConfig, dapg_demo_weight
 
@@ -370,6 +392,8 @@ BAD_INPUT = [
     ("sim not an integer", ["--task", "door", "--sim", "ls_iterations=4.5"], ["ls_iterations takes an integer"]),
     ("sim cone", ["--task", "door", "--sim", "cone=elliptic"], ["the friction cone is --cone"]),
     ("sim bad solver", ["--task", "door", "--sim", "solver=lu"], ["solver must be 'newton' or 'cg'"]),
+    ("sim twice", ["--task", "door", "--sim", "ls_iterations=6", "--sim", "ls_iterations=5"],
+     ["--sim given more than once for ls_iterations"]),
     ("no task", [], ["--task is required"]),
     ("resume without out", ["--task", "door", "--resume"], ["--resume needs --out"]),
     ("resume and overwrite", ["--task", "door", "--resume", "--overwrite", "--out", "{tmp}/r"], ["exclude"]),
