@@ -150,7 +150,8 @@ def sim_changes(items: Sequence[str]) -> dict[str, Any]:
 
 
 def sim_config(items: Sequence[str]) -> SimConfig:
-    """``SimConfig`` with the ``NAME=VALUE`` items of ``sim_changes`` set (``--sim`` of run.py and transfer.py)."""
+    """``SimConfig`` with the ``NAME=VALUE`` items of ``sim_changes`` set (``transfer.py --sim``; run.py keeps the
+    changes themselves in ``RunOptions.sim``)."""
     return dataclasses.replace(SimConfig(), **sim_changes(items))
 
 
