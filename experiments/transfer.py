@@ -12,19 +12,19 @@ the MJX-trained door policy's gap is mostly the reference's noslip solver, which
 makes the reference env simulate another model in CPU MuJoCo (``planner_fidelity.MODELS``; ``ours``: our edited
 model, with the reference's solver iterations unless ``--reference-option`` sets them), to tell the model edits'
 share of a gap from MJX's own. ``--sim NAME=VALUE`` (repeatable) sets a field of the MJX env's ``SimConfig``, to
-judge a faster solver setting by whether the policy still succeeds there.
+judge a faster solver setting by whether the policy still succeeds there; the MJX backend starts from the settings
+an export records, as ``python -m mjx_irl.evaluate`` does (``evaluate.mjx_sim_config``).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
-from mjx_irl.envs import sim_config
-from mjx_irl.evaluate import evaluate_mjx, evaluate_reference
+from mjx_irl.evaluate import evaluate_mjx, evaluate_reference, mjx_sim_config
+from mjx_irl.export import ExportError
 from planner_fidelity import MODELS, model_factory  # experiments/planner_fidelity.py
 
 
@@ -44,8 +44,8 @@ def main() -> None:
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args()
     try:
-        sim = sim_config(args.sim)
-    except ValueError as error:
+        sim = mjx_sim_config(args.policy, args.sim)
+    except (ValueError, ExportError) as error:
         parser.error(str(error))
     options = {}
     for item in args.reference_option:
@@ -71,7 +71,6 @@ def main() -> None:
             result["reference_model"] = args.reference_model
         else:
             result = evaluate_mjx(args.task, args.policy, args.episodes, args.seed, sim=sim)
-            result["sim"] = dataclasses.asdict(sim)
         result["policy"] = str(args.policy)
         results.append(result)
         print(f"{args.task:9s} {backend:7s} episodes {result['episodes']:4d}  success {result['success_rate']:6.1%}  "

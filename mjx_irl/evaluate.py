@@ -1,13 +1,18 @@
 """Evaluate a policy on a task, in our MJX env or in the reference Gymnasium-Robotics env (sim-to-sim check).
 
     python -m mjx_irl.evaluate POLICY --task hammer --episodes 100 [--backend mjx|mujoco] [--seed 0] [--json OUT]
-                               [--video OUT.mp4] [--action-noise-std STD|policy]
+                               [--video OUT.mp4] [--action-noise-std STD|policy] [--sim NAME=VALUE ...]
 
 POLICY is a policy npz in the DAPG-expert layout (``mjx_irl.rl.policy.save_policy_npz``; the released DAPG experts
 load directly) or an export directory holding ``policy.npz`` (``python -m mjx_irl.export``), whose ``spec.json`` must
 name ``--task`` and its observation/action sizes (else exit status 2). Both backends act with the mean action, run
 the DAPG v0 horizon, and count an episode as a success when the goal holds on more than 25 steps (pen: 20), as
 mj_envs' ``evaluate_success``. Returns are sums of the DAPG v0 dense reward.
+
+The MJX backend simulates with the settings an export records (its ``spec.json`` "sim": those the run trained
+under), else with ``envs.SimConfig``'s defaults (a policy npz, an export from before 2026-12-24);
+``--sim NAME=VALUE`` (repeatable) changes a field on top of them. The printed line names every setting that
+differs from the defaults, and the JSON's ``sim`` holds them all.
 
 ``--action-noise-std STD`` adds independent N(0, STD^2) noise (normalised action units, the range [-1, 1]) to every
 action, before the env clips it; ``policy`` uses the policy's own per-dim std (``exp(log_std)``: its sampled
@@ -99,11 +104,37 @@ def nonfinite_episodes(observations: np.ndarray, rewards: np.ndarray) -> np.ndar
     return ~np.isfinite(observations).all(axis=(0, 2)) | ~np.isfinite(rewards).all(axis=0)
 
 
+def mjx_sim_config(policy_path, items=()):
+    """The ``envs.SimConfig`` to evaluate ``policy_path`` under: an export's recorded one, else the defaults, with
+    the ``NAME=VALUE`` ``items`` set on top (``envs.sim_changes``; ValueError for a bad one, ``export.ExportError``
+    for a recorded entry this version cannot read)."""
+    from mjx_irl import export
+    from mjx_irl.envs import SimConfig, sim_config
+
+    path = Path(policy_path)
+    recorded = None
+    if path.is_dir() and (path / export.SPEC_FILE).exists():
+        recorded = export.recorded_sim(export.read_spec(path), where=path)
+    return sim_config(items, recorded or SimConfig())
+
+
+def sim_label(sim) -> str:
+    """``NAME=VALUE`` of each field of ``sim`` that differs from ``SimConfig()``, comma-separated ("" if none)."""
+    import dataclasses
+
+    from mjx_irl.envs import SimConfig
+
+    defaults = dataclasses.asdict(SimConfig())
+    return ",".join(f"{name}={value}" for name, value in dataclasses.asdict(sim).items() if defaults[name] != value)
+
+
 def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
                  action_noise_std: float | str = 0.0) -> dict:
     """Success rate and v0 return of the policy over ``episodes`` MJX episodes (one batch), with the mean action
-    or with ``action_noise_std`` (see :func:`action_noise_scale`); ``sim``: the env's ``SimConfig`` (None: the
-    default)."""
+    or with ``action_noise_std`` (see :func:`action_noise_scale`); ``sim``: the env's ``SimConfig`` (None:
+    :func:`mjx_sim_config`'s, the export's recorded one or the defaults), recorded in the result's ``sim``."""
+    import dataclasses
+
     import jax
     import jax.numpy as jnp
 
@@ -113,7 +144,8 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
     from mjx_irl.rl.rollout import rollout
 
     std = parse_action_noise_std(action_noise_std)
-    env = make(task) if sim is None else make(task, sim)
+    sim = mjx_sim_config(policy_path) if sim is None else sim
+    env = make(task, sim)
     policy, deterministic = noisy_policy(load_policy_npz(_policy_path(policy_path)), std)
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     noise_key = jax.random.fold_in(jax.random.PRNGKey(seed), 1)
@@ -128,6 +160,7 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
     result = _summary("mjx", task, success, returns, seconds, finite=not nonfinite.any(), action_noise_std=std)
     result["nonfinite_episodes"] = int(nonfinite.sum())
     result["contact_cap_reached_fraction"] = float(np.mean(np.asarray(traj.contact_cap_reached)))
+    result["sim"] = dataclasses.asdict(sim)
     return result
 
 
@@ -283,8 +316,9 @@ def write_frames(frames: np.ndarray, out: str | Path, fps: float) -> tuple[Path,
     return folder, note
 
 
-def render_video(task: str, policy_path, out: str | Path, seed: int = 0) -> tuple[Path, str | None]:
-    """Renders one mean-action MJX episode of the policy (module docstring); returns ``write_frames``' result.
+def render_video(task: str, policy_path, out: str | Path, seed: int = 0, sim=None) -> tuple[Path, str | None]:
+    """Renders one mean-action MJX episode of the policy (module docstring), simulated with ``sim`` (None:
+    :func:`mjx_sim_config`'s); returns ``write_frames``' result.
 
     Raises:
       RenderingUnavailable: before any simulation, when no offscreen GL context can be made.
@@ -295,7 +329,7 @@ def render_video(task: str, policy_path, out: str | Path, seed: int = 0) -> tupl
     from mjx_irl.envs.hand import FRAME_SKIP
     from mjx_irl.rl.policy import load_policy_npz
 
-    env = make(task)
+    env = make(task, mjx_sim_config(policy_path) if sim is None else sim)
     renderer = make_renderer(env.mj_model)
     policy = load_policy_npz(_policy_path(policy_path))
     key = jax.random.split(jax.random.PRNGKey(seed), 1)[0]
@@ -344,6 +378,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--action-noise-std", default="0", metavar="STD|policy",
                         help="Gaussian noise added to every action, normalised units (0: the mean action, the "
                              "default, as mj_envs' evaluation); 'policy': the policy's own std (its sampled actions)")
+    parser.add_argument("--sim", action="append", default=[], metavar="NAME=VALUE",
+                        help="set a field of the MJX env's SimConfig (repeatable), on top of the settings an export "
+                             "records (else the defaults); e.g. ls_iterations=6")
     args = parser.parse_args(argv)
     from mjx_irl.cli import avoid_cpu_cholesky_deadlock, enable_compilation_cache
     from mjx_irl.export import ExportError
@@ -357,6 +394,12 @@ def main(argv: list[str] | None = None) -> int:
         check_export_task(args.policy, args.task)
     except (FileNotFoundError, ExportError) as e:
         return _error(e)
+    if args.sim and args.backend != "mjx":
+        return _error("--sim sets the MJX env's settings; the mujoco backend simulates the shipped model")
+    try:
+        sim = mjx_sim_config(args.policy, args.sim)
+    except (ValueError, ExportError) as e:
+        return _error(e)
     if args.episodes < 1:
         return _error("--episodes must be at least 1")
     try:
@@ -365,16 +408,19 @@ def main(argv: list[str] | None = None) -> int:
         return _error(f"--action-noise-std: {e}")
     if args.video:
         try:
-            written, note = render_video(args.task, args.policy, args.video, args.seed)
+            written, note = render_video(args.task, args.policy, args.video, args.seed, sim)
         except RenderingUnavailable as e:
             return _error(e)
         print(f"video: {written}" + (f" (PNG frames: {note})" if note else ""))
-    fn = evaluate_mjx if args.backend == "mjx" else evaluate_reference
-    result = fn(args.task, args.policy, args.episodes, args.seed, action_noise_std=noise_std)
+    if args.backend == "mjx":
+        result = evaluate_mjx(args.task, args.policy, args.episodes, args.seed, sim=sim, action_noise_std=noise_std)
+    else:
+        result = evaluate_reference(args.task, args.policy, args.episodes, args.seed, action_noise_std=noise_std)
     actions = ("mean actions" if noise_std == 0.0 else "the policy's own action noise" if noise_std == POLICY_STD
                else f"action noise std {noise_std:g}")
+    settings = f", {sim_label(sim)}" if args.backend == "mjx" and sim_label(sim) else ""
     print(
-        f"{result['task']} [{result['backend']}] {result['episodes']} episodes, {actions}: "
+        f"{result['task']} [{result['backend']}{settings}] {result['episodes']} episodes, {actions}: "
         f"success {result['success_rate']:.0%}, return {result['return_mean']:.1f} ± {result['return_std']:.1f}"
     )
     if result.get("nonfinite_episodes"):

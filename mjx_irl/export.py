@@ -13,7 +13,10 @@ An export directory holds three files, none of them pickled:
 ``spec.json``
     what is needed to use them: task, observation/action sizes, method, the architecture of the policy
     and of the reward model, the reward's feature indices (the mask) and normaliser mu / sigma, the
-    package version, the source run and iteration, and the sha256 of both npz files.
+    package version, the source run and iteration, the sha256 of both npz files, and ``sim``: the MJX
+    settings the run simulated (``envs.SimConfig`` as a dict; null for a test task; absent in exports
+    written before 2026-12-24, whose runs mostly simulated 6 line-search iterations), which
+    ``python -m mjx_irl.evaluate`` uses unless ``--sim`` changes them.
 
 The reward the policy optimised is
 
@@ -28,6 +31,7 @@ trainer's structures (``train.FixedReward``), e.g. for ``python -m mjx_irl.run -
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -144,6 +148,7 @@ def write_export(
     method: str,
     episode_length: int,
     source: Mapping[str, Any] | None = None,
+    sim=None,
     overwrite: bool = False,
 ) -> Path:
     """Writes an export (module docstring) atomically: into a temporary folder, then renamed into place.
@@ -154,6 +159,7 @@ def write_export(
       fixed_reward: the learned reward (``train.FixedReward``), or None for a policy-only export.
       task, method, episode_length: recorded in ``spec.json``.
       source: where it came from (run directory, iteration, member), recorded as is.
+      sim: the ``envs.SimConfig`` the policy was trained under (None: a task without one).
 
     Returns:
       the export directory.
@@ -181,6 +187,7 @@ def write_export(
             "reward": None,
             "package_version": mjx_irl.__version__,
             "source": dict(source or {}),
+            "sim": None if sim is None else dataclasses.asdict(sim),
         }
         if fixed_reward is not None:
             arrays = _flatten(fixed_reward.discriminator_params)
@@ -221,6 +228,19 @@ def read_spec(directory: str | os.PathLike) -> dict[str, Any]:
         if key not in spec:
             raise ExportError(f"{path} lacks {key!r}")
     return spec
+
+
+def recorded_sim(spec: Mapping[str, Any], where: Any = ""):
+    """The ``envs.SimConfig`` an export's spec records; None where it records none (an export from before
+    2026-12-24 or of a test task). Raises ``ExportError`` for an entry this version cannot read."""
+    if spec.get("sim") is None:
+        return None
+    from mjx_irl.envs import sim_config_from_json
+
+    try:
+        return sim_config_from_json(spec["sim"])
+    except (TypeError, ValueError) as error:
+        raise ExportError(f"export {where}: its sim entry is not this version's SimConfig ({error})") from None
 
 
 def check_spec(spec: Mapping[str, Any], task: str, observation_size: int, action_size: int, where: Any = "") -> None:
@@ -394,7 +414,7 @@ def export_members(run_dir: str | os.PathLike, members: Sequence[int] | None = N
                   "configuration": chosen.configuration, "seed": chosen.seed}
         written.append(write_export(out, state.policy, fixed_reward, task=options.task, method=options.method,
                                     episode_length=trainer.env.episode_length, source=source,
-                                    overwrite=overwrite))
+                                    sim=getattr(trainer.env, "sim", None), overwrite=overwrite))
     return written
 
 

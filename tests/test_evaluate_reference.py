@@ -2,6 +2,7 @@
 (``experiments/transfer.py``) and ``reference.use_model`` (``experiments/planner_fidelity.py``); evaluation under
 action noise (``--action-noise-std``) on both backends."""
 
+import dataclasses
 import sys
 from pathlib import Path
 from typing import NamedTuple
@@ -174,7 +175,8 @@ def test_evaluate_mjx_passes_the_noise_on_and_fails_diverged_episodes(tmp_path, 
         return _FakeTrajectory(jnp.zeros((horizon, episodes, 45)), rewards, jnp.ones((horizon, episodes), bool),
                                jnp.zeros((horizon, episodes), bool))
 
-    monkeypatch.setattr(mjx_irl.envs, "make", lambda task: object())  # no MJX model: the rollout is faked
+    sims = []
+    monkeypatch.setattr(mjx_irl.envs, "make", lambda task, sim: sims.append(sim) or object())  # rollout faked
     monkeypatch.setattr(mjx_irl.rl.rollout, "rollout", fake_rollout)
     mean = evaluate_mjx("pen", policy_path, episodes=4, seed=3)
     noisy = evaluate_mjx("pen", policy_path, episodes=4, seed=3, action_noise_std=0.02)
@@ -187,3 +189,5 @@ def test_evaluate_mjx_passes_the_noise_on_and_fails_diverged_episodes(tmp_path, 
     for result in (mean, noisy):  # every goal held, but episode 1 diverged: a failure, counted and flagged
         assert result["success_rate"] == 0.75 and result["nonfinite_episodes"] == 1 and not result["finite"]
     assert noisy["action_noise_std"] == 0.02 and mean["action_noise_std"] == 0.0
+    # A policy npz records no MJX settings: the env is built with the defaults, and the result says which.
+    assert sims == [SimConfig(), SimConfig()] and mean["sim"] == dataclasses.asdict(SimConfig())

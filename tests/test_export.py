@@ -4,6 +4,7 @@ action-noise flag and video pieces."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from mjx_irl import checkpoint, evaluate, export, run, runlog, train
+from mjx_irl.envs import SimConfig
 from mjx_irl.envs.point_mass import PointMass
 from mjx_irl.rl.policy import PolicyConfig, init_policy, policy_to_numpy
 from test_run_cli import TINY, assert_one_error_line, call, point_mass_demos
@@ -63,6 +65,7 @@ def test_export_files_and_spec(trained):
     assert reward["kind"] == "airl_state_only" and reward["feature_indices"] == list(env.task_feature_indices)
     assert reward["reward_hidden_sizes"] == [64, 64] and reward["shaping_hidden_sizes"] == [48, 48]
     assert reward["shaping_feature_indices"] == list(range(6))  # h sees the whole observation (authors' code)
+    assert spec["sim"] is None  # the point mass has no MJX settings
     trainer, step, state = restored_member(run_dir)
     assert spec["source"] == {"run_dir": str(run_dir), "iteration": step, "member": 0, "configuration": "default",
                               "seed": 123}
@@ -221,6 +224,63 @@ def test_evaluate_checks_the_export_spec_against_the_task(trained, door_policy_e
     status, _, err = call([broken, "--task", "door"], capsys, module=evaluate)
     assert status == 2
     assert_one_error_line(err, "spec.json is unreadable")
+
+
+def test_an_export_carries_its_runs_mjx_settings_and_evaluate_simulates_with_them(trained, tmp_path, monkeypatch,
+                                                                                    capsys):
+    """The SimConfig a run trained under travels with its export; evaluate (and transfer.py) build the MJX env with
+    it, --sim changes a field on top; a policy npz or an export from before 2026-12-24 gets the defaults."""
+    trained_under = SimConfig(ls_iterations=6, max_contact_points=24)
+    monkeypatch.setattr(PointMass, "sim", trained_under, raising=False)  # as if the run's env were an Adroit one
+    (out,) = export.export_members(trained[0], [0], [tmp_path / "export"])
+    spec = export.read_spec(out)
+    assert spec["sim"] == dataclasses.asdict(trained_under)
+    assert export.recorded_sim(spec) == trained_under
+    assert evaluate.mjx_sim_config(out) == trained_under
+    assert evaluate.mjx_sim_config(out, ["solver_iterations=2"]) == dataclasses.replace(trained_under,
+                                                                                        solver_iterations=2)
+    assert evaluate.mjx_sim_config(out / "policy.npz") == SimConfig()
+
+    def edited(source: Path, name: str, **changes):
+        copy = shutil.copytree(source, tmp_path / name)
+        written = export.read_spec(source)
+        entry = {key: value for key, value in written["sim"].items() if key not in changes}
+        entry.update({key: value for key, value in changes.items() if value is not None})
+        (copy / "spec.json").write_text(json.dumps({**written, "sim": entry}))
+        return copy
+
+    old = shutil.copytree(out, tmp_path / "old")
+    (old / "spec.json").write_text(json.dumps({key: value for key, value in spec.items() if key != "sim"}))
+    assert evaluate.mjx_sim_config(old) == SimConfig()
+    # A field added to SimConfig after the export was written takes its default; one this version lacks is refused.
+    assert evaluate.mjx_sim_config(edited(out, "older", solver=None)) == trained_under
+    with pytest.raises(export.ExportError, match="not this version's SimConfig"):
+        evaluate.mjx_sim_config(edited(out, "newer", warp_drive=1))
+
+    # The CLI (evaluate's --task takes the Adroit tasks only: a door export written the same way).
+    door = export.write_export(tmp_path / "door", init_policy(PolicyConfig(), jax.random.PRNGKey(0), 39, 28), None,
+                               task="door", method="dapg", episode_length=200, sim=trained_under)
+    simulated = []
+
+    def fake_evaluate_mjx(task, policy_path, episodes, seed, sim, action_noise_std):
+        simulated.append(sim)
+        return {"task": task, "backend": "mjx", "episodes": episodes, "success_rate": 1.0, "return_mean": 0.0,
+                "return_std": 0.0}
+
+    monkeypatch.setattr(evaluate, "evaluate_mjx", fake_evaluate_mjx)
+    status, printed, _ = call([door, "--task", "door", "--episodes", "1", "--sim", "solver_iterations=2"], capsys,
+                              module=evaluate)
+    assert status == 0 and simulated == [dataclasses.replace(trained_under, solver_iterations=2)]
+    assert "door [mjx, solver_iterations=2,ls_iterations=6,max_contact_points=24] 1 episodes" in printed
+    for argv, fragment in [(["--sim", "warp_drive=1"], "unknown field 'warp_drive'"),
+                           (["--sim", "ls_iterations=6", "--backend", "mujoco"], "the mujoco backend simulates")]:
+        status, _, err = call([door, "--task", "door"] + argv, capsys, module=evaluate)
+        assert status == 2
+        assert_one_error_line(err, fragment)
+    status, _, err = call([edited(door, "door-newer", warp_drive=1), "--task", "door"], capsys, module=evaluate)
+    assert status == 2
+    assert_one_error_line(err, "not this version's SimConfig")
+    assert len(simulated) == 1  # no refused call simulated anything
 
 
 def test_evaluate_action_noise_flag(door_policy_export, tmp_path, capsys):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from mjx_irl.envs.hand import AdroitHandEnv, SimConfig, sim_changes, sim_config
+from mjx_irl.envs.hand import AdroitHandEnv, SimConfig, sim_changes, sim_config, sim_config_from_json
 from mjx_irl.envs.types import Env, State
 
 TASKS = ("hammer", "door", "pen", "relocate")
@@ -29,4 +29,5 @@ def make(task: str, sim: SimConfig = SimConfig()) -> AdroitHandEnv:
     return env_class(task)(sim)
 
 
-__all__ = ["TASKS", "env_class", "make", "AdroitHandEnv", "SimConfig", "sim_changes", "sim_config", "Env", "State"]
+__all__ = ["TASKS", "env_class", "make", "AdroitHandEnv", "SimConfig", "sim_changes", "sim_config", "sim_config_from_json",
+           "Env", "State"]

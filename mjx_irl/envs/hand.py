@@ -41,7 +41,7 @@ import contextlib
 import dataclasses
 import io
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -149,10 +149,23 @@ def sim_changes(items: Sequence[str]) -> dict[str, Any]:
     return changes
 
 
-def sim_config(items: Sequence[str]) -> SimConfig:
-    """``SimConfig`` with the ``NAME=VALUE`` items of ``sim_changes`` set (``transfer.py --sim``; run.py keeps the
-    changes themselves in ``RunOptions.sim``)."""
-    return dataclasses.replace(SimConfig(), **sim_changes(items))
+def sim_config(items: Sequence[str], base: SimConfig = SimConfig()) -> SimConfig:
+    """``base`` with the ``NAME=VALUE`` items of ``sim_changes`` set (``evaluate --sim``, ``transfer.py --sim``;
+    run.py keeps the changes themselves in ``RunOptions.sim``)."""
+    return dataclasses.replace(base, **sim_changes(items))
+
+
+def sim_config_from_json(data: Mapping[str, Any]) -> SimConfig:
+    """The ``SimConfig`` a JSON object records (``dataclasses.asdict`` of one: a run's ``config.json`` "sim", an
+    export's ``spec.json`` "sim"); a field it lacks, added since it was written, takes its default.
+
+    Raises:
+      ValueError: for a field ``SimConfig`` does not have, or a value it refuses.
+    """
+    fields = {f.name for f in dataclasses.fields(SimConfig)}
+    if unknown := sorted(set(data) - fields):
+        raise ValueError(f"unknown SimConfig field(s) {', '.join(unknown)}")
+    return dataclasses.replace(SimConfig(), **data)
 
 
 def reference_model(task: str) -> mujoco.MjModel:
