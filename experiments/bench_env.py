@@ -33,6 +33,7 @@ from report import finish_report, git_commit, gpu_timing_lock  # experiments/rep
 
 VARIANTS = {
     "no contact cap": {"max_contact_points": -1},
+    "contact cap 32": {"max_contact_points": 32},  # the default until 2026-12-24 (16 now: RESULTS.md, "Contact cap 16")
     "contact cap 24": {"max_contact_points": 24},
     "contact cap 16": {"max_contact_points": 16},
     "ls_iterations=12": {"ls_iterations": 12},  # the default until 2026-12-15 (4 now: RESULTS.md)

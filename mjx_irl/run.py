@@ -175,8 +175,20 @@ class RunOptions:
 
 
 # What a run started before ``--sim`` existed simulated, where today's SimConfig differs (6 line-search iterations
-# from 2026-12-15 to 2026-12-24: RESULTS.md, "Line search 4"), so that resuming it continues the same physics.
-LEGACY_SIM = (("ls_iterations", 6),)
+# from 2026-12-15 to 2026-12-24: RESULTS.md, "Line search 4"; a contact cap of 32 until 2026-12-24's thirty-first
+# session: "Contact cap 16"), so that resuming it continues the same physics. Runs since record their SimConfig.
+LEGACY_SIM = (("ls_iterations", 6), ("max_contact_points", 32))
+
+
+def sim_overrides(task: str, cone: str, recorded: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
+    """``RunOptions.sim`` that rebuilds a recorded ``SimConfig`` (``config.json``'s "sim", as a dict) under today's
+    defaults: its fields, the cone excepted (``--cone``), that differ from them, sorted by name. A field the record
+    lacks (added to SimConfig since) takes its default; one SimConfig lacks is a ValueError."""
+    from mjx_irl.envs import sim_config_from_json
+
+    defaults = runlog.config_to_json(sim_config_of(task, cone))
+    rebuilt = runlog.config_to_json(sim_config_from_json(recorded))
+    return tuple(sorted((name, value) for name, value in rebuilt.items() if name != "cone" and value != defaults[name]))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -336,9 +348,10 @@ def build_parser() -> argparse.ArgumentParser:
              "self-collisions become near-frictionless condim 3) stands in for the reference's noslip, which MJX "
              "lacks (experiments/RESULTS.md, door transfer)")
     add("--sim", type=_sim_item, action="append", metavar="NAME=VALUE",
-        help="set the MJX env's SimConfig.NAME to VALUE (repeatable), e.g. ls_iterations=6 (the default until "
-             "2026-12-24) or solver_iterations=3. Default: none, SimConfig's values (mjx_irl/envs/hand.py, each "
-             "with its source in experiments/RESULTS.md); the friction cone is --cone")
+        help="set the MJX env's SimConfig.NAME to VALUE (repeatable), e.g. max_contact_points=32 or "
+             "ls_iterations=6 (the defaults until 2026-12-24) or solver_iterations=3. Default: none, SimConfig's "
+             "values (mjx_irl/envs/hand.py, each with its source in experiments/RESULTS.md); the friction cone is "
+             "--cone. --resume continues with the settings the run recorded")
     add("--demo-weight", type=cli.validate_demo_weight, metavar="LAMBDA0",
         help=f"dapg: weight of the demonstrations in the policy gradient at iteration 0, lambda0 (>= 0). Default "
              f"{DAPGConfig.lambda0} (DAPG paper; the IRL authors' code and hand_dapg dapg.txt: 0.01)")
@@ -438,6 +451,10 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
     _rejects(args.seed is not None and args.seeds is not None, "give --seed or --seeds, not both")
     flags = _flags_given(args)
     if saved is not None:
+        if flags.get("sim") is not None:  # --sim on resume may restate the run's settings, on top of them
+            restated = sim_config_of(saved.task, saved.cone, tuple({**dict(saved.sim), **dict(flags["sim"])}.items()))
+            if restated == sim_config_of(saved.task, saved.cone, saved.sim):
+                flags["sim"] = saved.sim
         changed = [name for name, value in flags.items()
                    if name not in RESUME_MAY_CHANGE and value != getattr(saved, name)]
         _rejects(bool(changed), f"--resume: the run was started with other {', '.join(changed)} "
@@ -948,17 +965,16 @@ def load_run_config(run_dir: str | Path) -> tuple[RunOptions, dict[str, Any]]:
         # Options and trainer fields added since the run started (cone, 2026-12-15; evaluation_episodes,
         # 2026-12-17; npg.cg_initial_guess and bc.exploration_std, 2026-12-18) take their defaults, which the
         # run had; nested configs are filled field by field.
-        # A run without "sim" (started before --sim existed) is taken to have simulated what options.sim now
-        # says (LEGACY_SIM: the line search of 2026-12-15 to 2026-12-24); SimConfig fields added since a run
-        # started take their defaults, like the trainer's.
+        # A run resumes with the MJX settings it recorded, whatever today's defaults: options.sim is rebuilt from
+        # its "sim" (sim_overrides), a field added to SimConfig since taking its default. A run without one
+        # (started before --sim existed) simulated LEGACY_SIM's settings, which from_json put in options.sim.
         trainer_defaults = runlog.config_to_json(train.TrainConfig())
+        if saved.get("sim") is not None and options.task not in TEST_TASKS:
+            options = dataclasses.replace(options, sim=sim_overrides(options.task, options.cone, saved["sim"]))
         sim = sim_config_of(options.task, options.cone, options.sim)
-        sim_json = None if sim is None else runlog.config_to_json(sim)
-        saved_sim = saved.get("sim", sim_json)
         return options, {**saved, "options": runlog.config_to_json(options),
                          "train": _with_defaults(trainer_defaults, saved["train"]),
-                         "sim": saved_sim if sim_json is None or saved_sim is None
-                         else _with_defaults(sim_json, saved_sim)}
+                         "sim": None if sim is None else runlog.config_to_json(sim)}
     except (ValueError, KeyError, TypeError) as error:
         raise UsageError(f"{config_json} is not a run configuration of this version ({error})") from None
 

@@ -179,29 +179,45 @@ def test_reset_distribution_matches_reference(task):
 
 
 def test_contact_cap_changes_nothing_until_reached():
-    """The default contact cap (32 per condim) against no cap, and a cap of 2 that the states exceed.
+    """The default contact cap (16 per condim) against no cap, and a cap of 2 that the states exceed.
 
     Relocate's 20 parity states include fingers pressed into the table and the ball. Uncapped and capped steps
     agree to float32 round-off (the cap reorders the contacts the solver sums over) unless the cap-reached flag is
     set; with a cap of 2 the flag is set in some states, and there the step differs.
+
+    What round-off amounts to is measured per state: the uncapped step from the same state with its qvel moved by a
+    round-off-sized 1e-6 (relative and absolute). Most states move by under 3e-6 that way and the capped step stays
+    within 1e-5 of the uncapped one; one (index 15, fingers on the ball and the table, 4 unconverged Newton
+    iterations) moves by 1.2e-4, and so does its capped step (at a cap of 16; 4e-6 at 32). The bound is the larger
+    of 1e-5 and twice that state's own round-off response.
     """
     task = "relocate"
     states, actions = _states(task)
-    results = {}
-    for cap in (-1, 2, SimConfig().max_contact_points):
+    default_cap = SimConfig().max_contact_points
+    results, nudged = {}, []
+    for cap in (-1, 2, default_cap):
         env, one_step = _one_step_with(task, SimConfig(max_contact_points=cap))
-        results[cap] = [one_step(*_ours(env, s), jnp.asarray(a)) for s, a in zip(states, actions)]
-    for uncapped, capped in zip(results[-1], results[SimConfig().max_contact_points]):
+        results[cap] = []
+        for s, a in zip(states, actions):
+            qpos, qvel, params = _ours(env, s)
+            results[cap].append(one_step(qpos, qvel, params, jnp.asarray(a)))
+            if cap == -1:
+                nudged.append(one_step(qpos, qvel * (1 + 1e-6) + 1e-6, params, jnp.asarray(a)))
+
+    def qpos_diff(x, y):
+        return float(np.max(np.abs(np.asarray(x.data.qpos) - np.asarray(y.data.qpos))))
+
+    bounds = [max(1e-5, 2 * qpos_diff(n, u)) for n, u in zip(nudged, results[-1])]
+    assert sum(bound > 1e-5 for bound in bounds) <= 2  # round-off is small on (almost) every state
+    for i, (uncapped, capped) in enumerate(zip(results[-1], results[default_cap])):
         assert not bool(capped.metrics["contact_cap_reached"]) and not bool(uncapped.metrics["contact_cap_reached"])
-        np.testing.assert_allclose(np.asarray(capped.data.qpos), np.asarray(uncapped.data.qpos), atol=1e-5)
+        assert qpos_diff(capped, uncapped) <= bounds[i], (i, qpos_diff(capped, uncapped), bounds[i])
     reached = [bool(r.metrics["contact_cap_reached"]) for r in results[2]]
     assert 0 < sum(reached) < len(reached)
-    for uncapped, capped, hit in zip(results[-1], results[2], reached):
-        diff = float(np.max(np.abs(np.asarray(capped.data.qpos) - np.asarray(uncapped.data.qpos))))
+    for i, (uncapped, capped, hit) in enumerate(zip(results[-1], results[2], reached)):
         if not hit:
-            assert diff < 1e-5
-    assert max(float(np.max(np.abs(np.asarray(c.data.qpos) - np.asarray(u.data.qpos))))
-               for u, c, hit in zip(results[-1], results[2], reached) if hit) > 1e-4
+            assert qpos_diff(capped, uncapped) <= bounds[i], (i, qpos_diff(capped, uncapped), bounds[i])
+    assert max(qpos_diff(c, u) / b for u, c, hit, b in zip(results[-1], results[2], reached, bounds) if hit) > 10
 
 
 def test_pair_cull_changes_nothing_until_reached():

@@ -128,7 +128,7 @@ def test_cone_flag_reaches_the_env_and_old_configs_read_as_pyramidal():
     assert run.RunOptions.from_json(stored) == default
 
 
-def test_sim_flags_reach_the_env_and_the_config_and_old_configs_read_as_six_line_search_iterations():
+def test_sim_flags_reach_the_env_and_the_config_and_old_configs_read_as_the_settings_of_their_time():
     parser = run.build_parser()
     args = ["--task", "door", "--method", "dapg", "--sim", "solver_iterations=3", "--sim", "ls_iterations=6"]
     options = run.resolve_options(parser.parse_args(args), None, "cpu")
@@ -140,31 +140,45 @@ def test_sim_flags_reach_the_env_and_the_config_and_old_configs_read_as_six_line
     default = run.resolve_options(parser.parse_args(["--task", "door", "--method", "dapg"]), None, "cpu")
     assert default.sim == () and run.make_env(default.task).mj_model.opt.ls_iterations == SimConfig().ls_iterations
     stored = runlog.config_to_json(default)
-    del stored["sim"]  # a config.json written before the flag existed: the line search of its time
-    assert run.RunOptions.from_json(stored) == dataclasses.replace(default, sim=(("ls_iterations", 6),))
-    assert run.sim_config_of("door", "pyramidal", run.LEGACY_SIM).ls_iterations == 6
+    del stored["sim"]  # a config.json written before the flag existed: the line search and contact cap of its time
+    assert run.RunOptions.from_json(stored) == dataclasses.replace(default, sim=run.LEGACY_SIM)
+    legacy = run.sim_config_of("door", "pyramidal", run.LEGACY_SIM)
+    assert (legacy.ls_iterations, legacy.max_contact_points) == (6, 32)
 
 
-def test_a_run_records_its_sim_settings_and_a_resume_fills_new_fields_but_sees_changed_ones(tmp_path):
+def test_a_resume_simulates_what_its_run_recorded_whatever_the_defaults_are_now(tmp_path):
     parser = run.build_parser()
     options = run.resolve_options(parser.parse_args(["--task", "door", "--method", "npg"]), None, "cpu")
     trainer = run.build_trainer(options, None, None, None)
     run_dir = runlog.RunDir(tmp_path)
     saved = runlog.write_config(run_dir, trainer.config)
     assert saved["sim"] == runlog.config_to_json(SimConfig())
-    rebuilt = runlog.config_to_json(trainer.config)
 
-    def differences(edit):
+    def resumed(edit):
         stored = json.loads(json.dumps(saved))
         edit(stored)
         run_dir.config_json.write_text(json.dumps(stored))
-        return runlog.config_differences(run.load_run_config(tmp_path)[1], rebuilt)
+        options, config = run.load_run_config(tmp_path)
+        rebuilt = runlog.config_to_json(run.build_trainer(options, None, None, None).config)
+        assert runlog.config_differences(config, rebuilt) == []  # what run.prepare checks before it restores
+        return options, run.sim_config_of(options.task, options.cone, options.sim)
 
-    assert differences(lambda stored: None) == []
-    # A SimConfig field added after the run started (as solver was on 2026-12-24) takes its default ...
-    assert differences(lambda stored: stored["sim"].pop("solver")) == []
-    # ... but a default that changed since is seen, and --resume refuses it (run.prepare).
-    assert differences(lambda stored: stored["sim"].update(ls_iterations=6)) == ["sim.ls_iterations"]
+    assert resumed(lambda stored: None) == (options, SimConfig())
+    # A SimConfig field added after the run started (as solver was on 2026-12-24) takes its default.
+    assert resumed(lambda stored: stored["sim"].pop("solver")) == (options, SimConfig())
+    # A run recorded under other defaults (line search 6 and contact cap 32 until 2026-12-24) keeps them.
+    old_options, old_sim = resumed(lambda stored: stored["sim"].update(ls_iterations=6, max_contact_points=32))
+    assert old_sim == SimConfig(ls_iterations=6, max_contact_points=32) != SimConfig()
+    assert old_options.sim == (("ls_iterations", 6), ("max_contact_points", 32))
+    # --sim on resume may restate the run's settings (not only the ones it gave), never change them.
+    resume = ["--resume", "--out", str(tmp_path)]
+    restated = parser.parse_args(resume + ["--sim", "ls_iterations=6", "--sim", "solver_iterations=4"])
+    assert run.resolve_options(restated, old_options, "cpu") == old_options
+    with pytest.raises(cli.UsageError, match="started with other sim"):
+        run.resolve_options(parser.parse_args(resume + ["--sim", "max_contact_points=16"]), old_options, "cpu")
+    # A field this version's SimConfig lacks is refused.
+    with pytest.raises(cli.UsageError, match="not a run configuration of this version.*warp_drive"):
+        resumed(lambda stored: stored["sim"].update(warp_drive=1))
 
 
 def test_demo_weight_flags_reach_the_dapg_config_and_old_configs_keep_its_defaults():

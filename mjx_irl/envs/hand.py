@@ -98,9 +98,12 @@ class SimConfig:
     # vmap (a fixed-length scan), so fewer is less work. (Shipped: 50; findings note: 12; 6 until 2026-12-24.)
     ls_iterations: int = 4
     hand_self_collisions: bool = True  # the 19 finger-finger pairs the shipped model lists explicitly
-    # ours (RESULTS.md, "contact cap"): at most this many contacts of each condim reach the solver, the deepest
-    # first (MJX's ``max_contact_points``); the most ever active at once was 15 (hammer expert). -1: no cap.
-    max_contact_points: int = 32
+    # ours (RESULTS.md, "contact cap" and "Contact cap 16"): at most this many contacts of each condim reach the
+    # solver, the deepest first (MJX's ``max_contact_points``); the most ever active at once was 15 (hammer expert).
+    # At 16 the released experts and our policies keep their MJX success (the cap reached on 0.06 % of the hammer
+    # expert's steps), and hammer's constraint rows go from 444 to 280: +31 % env steps/s at 8192 envs, +10 % at
+    # 200, on an H100. (32 until 2026-12-24, thirty-first session.) -1: no cap.
+    max_contact_points: int = 16
     # MJX's broad phase (its ``max_geom_pairs``): in each collision group (one geom-type pair and condim) of more
     # pairs than this, planes excepted, only this many pairs, those whose bounding spheres are nearest, reach the
     # narrow phase, so its per-env work shrinks. A culled pair cannot touch while the flag below stays False.
