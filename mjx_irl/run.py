@@ -254,7 +254,7 @@ def _sim_item(text: str) -> tuple[str, Any]:
     try:
         ((name, value),) = sim_changes([text]).items()
     except ValueError as error:
-        raise UsageError(str(error)) from None
+        raise UsageError(str(error).removeprefix("--sim ")) from None  # argparse names the flag already
     return name, value
 
 

@@ -402,7 +402,7 @@ BAD_INPUT = [
      ["--discriminator-loss-threshold", "must be > 0"]),
     ("zero cg iterations", ["--task", "door", "--cg-iterations", "0"], ["--cg-iterations", "at least 1"]),
     ("negative eval episodes", ["--task", "door", "--eval-episodes", "-1"], ["--eval-episodes", "at least 0"]),
-    ("sim unknown field", ["--task", "door", "--sim", "solvers=1"], ["--sim 'solvers=1'", "unknown field"]),
+    ("sim unknown field", ["--task", "door", "--sim", "solvers=1"], ["argument --sim: 'solvers=1': unknown field"]),
     ("sim not an integer", ["--task", "door", "--sim", "ls_iterations=4.5"], ["ls_iterations takes an integer"]),
     ("sim cone", ["--task", "door", "--sim", "cone=elliptic"], ["the friction cone is --cone"]),
     ("sim bad solver", ["--task", "door", "--sim", "solver=lu"], ["solver must be 'newton' or 'cg'"]),
