@@ -34,6 +34,7 @@ offscreen renderer (``mujoco.Renderer``; headless it needs EGL or OSMesa: ``MUJO
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -120,12 +121,9 @@ def mjx_sim_config(policy_path, items=()):
 
 def sim_label(sim) -> str:
     """``NAME=VALUE`` of each field of ``sim`` that differs from ``SimConfig()``, comma-separated ("" if none)."""
-    import dataclasses
+    from mjx_irl.envs import sim_differences
 
-    from mjx_irl.envs import SimConfig
-
-    defaults = dataclasses.asdict(SimConfig())
-    return ",".join(f"{name}={value}" for name, value in dataclasses.asdict(sim).items() if defaults[name] != value)
+    return ",".join(f"{name}={value}" for name, value in sim_differences(sim))
 
 
 def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
@@ -133,8 +131,6 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
     """Success rate and v0 return of the policy over ``episodes`` MJX episodes (one batch), with the mean action
     or with ``action_noise_std`` (see :func:`action_noise_scale`); ``sim``: the env's ``SimConfig`` (None:
     :func:`mjx_sim_config`'s, the export's recorded one or the defaults), recorded in the result's ``sim``."""
-    import dataclasses
-
     import jax
     import jax.numpy as jnp
 

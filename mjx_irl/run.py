@@ -184,11 +184,10 @@ def sim_overrides(task: str, cone: str, recorded: Mapping[str, Any]) -> tuple[tu
     """``RunOptions.sim`` that rebuilds a recorded ``SimConfig`` (``config.json``'s "sim", as a dict) under today's
     defaults: its fields, the cone excepted (``--cone``), that differ from them, sorted by name. A field the record
     lacks (added to SimConfig since) takes its default; one SimConfig lacks is a ValueError."""
-    from mjx_irl.envs import sim_config_from_json
+    from mjx_irl.envs import sim_config_from_json, sim_differences
 
-    defaults = runlog.config_to_json(sim_config_of(task, cone))
-    rebuilt = runlog.config_to_json(sim_config_from_json(recorded))
-    return tuple(sorted((name, value) for name, value in rebuilt.items() if name != "cone" and value != defaults[name]))
+    changed = sim_differences(sim_config_from_json(recorded), sim_config_of(task, cone))
+    return tuple(sorted((name, value) for name, value in changed if name != "cone"))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from mjx_irl.envs.hand import AdroitHandEnv, SimConfig, sim_changes, sim_config, sim_config_from_json
+from mjx_irl.envs.hand import (AdroitHandEnv, SimConfig, sim_changes, sim_config, sim_config_from_json,
+                              sim_differences)
 from mjx_irl.envs.types import Env, State
 
 TASKS = ("hammer", "door", "pen", "relocate")
@@ -30,4 +31,4 @@ def make(task: str, sim: SimConfig = SimConfig()) -> AdroitHandEnv:
 
 
 __all__ = ["TASKS", "env_class", "make", "AdroitHandEnv", "SimConfig", "sim_changes", "sim_config", "sim_config_from_json",
-           "Env", "State"]
+           "sim_differences", "Env", "State"]

@@ -171,6 +171,12 @@ def sim_config_from_json(data: Mapping[str, Any]) -> SimConfig:
     return dataclasses.replace(SimConfig(), **data)
 
 
+def sim_differences(sim: SimConfig, base: SimConfig = SimConfig()) -> tuple[tuple[str, Any], ...]:
+    """``(name, value)`` of each field of ``sim`` whose value differs from ``base``'s, in field order."""
+    return tuple((f.name, getattr(sim, f.name)) for f in dataclasses.fields(SimConfig)
+                 if getattr(sim, f.name) != getattr(base, f.name))
+
+
 def reference_model(task: str) -> mujoco.MjModel:
     """The model exactly as the reference env compiles it (before its actuator edits)."""
     return mujoco.MjModel.from_xml_path(str(asset_dir() / f"adroit_{task}.xml"))
