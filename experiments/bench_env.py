@@ -29,7 +29,7 @@ import numpy as np
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.envs import SimConfig, make
 from mjx_irl.envs.hand import mjx
-from report import finish_report, git_commit, gpu_timing_lock  # experiments/report.py
+from report import finish_report, git_commit, gpu_timing_lock, report_even_if_stopped  # experiments/report.py
 
 VARIANTS = {
     "no contact cap": {"max_contact_points": -1},
@@ -165,24 +165,29 @@ def main() -> None:
         jobs += [Job(task, batch, name, dataclasses.replace(SimConfig(), **VARIANTS[name]))
                  for task in args.variant_tasks.split(",") for batch in (int(b) for b in args.variant_batches.split(","))
                  for name in names]
-    # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers).
-    start = time.perf_counter()
-    with concurrent.futures.ThreadPoolExecutor(args.compile_workers) as pool:
-        jobs = list(pool.map(lambda job: compile_job(job, args.steps), jobs))
-    print(f"compiled {len(jobs)} programs in {time.perf_counter() - start:.0f} s", flush=True)
-    with gpu_timing_lock():
-        for job in jobs:
-            row = time_job(job, args.steps, args.repeats)
-            lines.append(f"| {row['task']} | {row['setting']} | {row['batch']} | {row['steps_per_s']:,.0f} | "
-                         f"{row['compile_s']:.0f} | {row['contact_pairs']} | {row['contact_slots']} | "
-                         f"{row['constraint_rows']} | {row['finite']} |")
-            print(lines[-1], flush=True)
-            job.compiled = None  # free the executable before the next one runs
-    if args.reference:
-        lines += ["", "| task | reference CPU env steps/s (1 core) |", "|---|---|"]
-        for task in args.tasks.split(","):
-            lines.append(f"| {task} | {time_reference(task):,.0f} |")
-            print(lines[-1], flush=True)
+    # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers). A signal (the call's
+    # time limit) still writes the rows timed so far, without waiting for the compilations in flight.
+    with report_even_if_stopped(lambda: lines, args.out):
+        start = time.perf_counter()
+        pool = concurrent.futures.ThreadPoolExecutor(args.compile_workers)
+        try:
+            jobs = list(pool.map(lambda job: compile_job(job, args.steps), jobs))
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+        print(f"compiled {len(jobs)} programs in {time.perf_counter() - start:.0f} s", flush=True)
+        with gpu_timing_lock():
+            for job in jobs:
+                row = time_job(job, args.steps, args.repeats)
+                lines.append(f"| {row['task']} | {row['setting']} | {row['batch']} | {row['steps_per_s']:,.0f} | "
+                             f"{row['compile_s']:.0f} | {row['contact_pairs']} | {row['contact_slots']} | "
+                             f"{row['constraint_rows']} | {row['finite']} |")
+                print(lines[-1], flush=True)
+                job.compiled = None  # free the executable before the next one runs
+        if args.reference:
+            lines += ["", "| task | reference CPU env steps/s (1 core) |", "|---|---|"]
+            for task in args.tasks.split(","):
+                lines.append(f"| {task} | {time_reference(task):,.0f} |")
+                print(lines[-1], flush=True)
     finish_report(lines, args.out)
 
 

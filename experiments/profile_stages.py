@@ -1,7 +1,7 @@
 """Where a training iteration's time goes: each stage of ``train_step`` compiled and timed on its own.
 
     python experiments/profile_stages.py [--task hammer] [--method ours] [--trajectories 200] [--members 1]
-        [--repeats 3] [--out results.md]
+        [--eval-episodes 0] [--repeats 3] [--out results.md]
 
 The stages are the top-level functions ``train_step`` composes (``mjx_irl/train.py``): ``collect_stage``
 (MJX rollout), the reward stage (``irl_reward_stage``: learned reward and discriminator fit, for the IRL
@@ -28,7 +28,7 @@ from mjx_irl import train
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import make
-from report import finish_report, git_commit  # experiments/report.py
+from report import finish_report, git_commit, report_even_if_stopped  # experiments/report.py
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demos"
 
@@ -53,6 +53,9 @@ def main() -> None:
     parser.add_argument("--method", default="ours")
     parser.add_argument("--trajectories", type=int, default=200, help="per member (default: 200, the paper's)")
     parser.add_argument("--members", type=int, default=1, help="seeds vmapped together, as a sweep (default 1)")
+    parser.add_argument("--eval-episodes", type=int, default=0,
+                        help="mean-action episodes in the same rollout, as the run's --eval-episodes (the paper "
+                             "preset's 32); the stages after the rollout see the sampled episodes only (default 0)")
     parser.add_argument("--demos", type=Path, help="default assets/demos/<task>.npz")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out")
@@ -62,7 +65,8 @@ def main() -> None:
     env = make(args.task)
     demo_set = load_demos(args.demos or ASSETS / f"{args.task}.npz", task=args.task)
     demos = train.demos_for_training(demo_set, env.episode_length)
-    config = train.TrainConfig(task=args.task, method=args.method, num_trajectories=args.trajectories)
+    config = train.TrainConfig(task=args.task, method=args.method, num_trajectories=args.trajectories,
+                               evaluation_episodes=args.eval_episodes)
     init_fn, train_step = train.make_train(config, env, demos)
     jdemos = jax.tree.map(jnp.asarray, demos)
     expert = train.expert_transitions(jdemos) if config.is_irl else None
@@ -88,29 +92,38 @@ def main() -> None:
          ("state", "trajectory", "advantages")),
     ]
     values = {"state": states, "key": keys}
-    rows = []
-    for name, fn, inputs in stages:
-        compile_s, run_s, out = timed(jax.vmap(fn), *(values[i] for i in inputs), repeats=args.repeats)
-        rows.append((name, run_s, compile_s))
-        print(f"{name}: {run_s:.3f} s (compile {compile_s:.0f} s)", flush=True)
-        if name.startswith("collect"):
-            values["trajectory"] = out
-        elif name.startswith("reward"):
-            values["rewards"] = out[1]
-        elif name.startswith("advantage"):
-            values["advantages"], values["targets"] = out
-    compile_s, whole_s, _ = timed(train.vmap_members(train_step), states, repeats=args.repeats)
+    rows, whole = [], []
     env_steps = members * args.trajectories * env.episode_length
-    lines = [f"### Stage times of one iteration — {jax.devices()[0].device_kind}, {datetime.date.today()}, "
-             f"commit {git_commit()}",
-             "", f"{args.task} / {args.method}, {args.trajectories} trajectories x {members} member(s), "
-             f"{env_steps:,} env steps per iteration; medians of {args.repeats} runs", "",
-             "| stage | s | share of the stage sum | compile s |", "|---|---|---|---|"]
-    total = sum(run_s for _, run_s, _ in rows)
-    lines += [f"| {name} | {run_s:.3f} | {run_s / total:.0%} | {c:.0f} |" for name, run_s, c in rows]
-    lines += [f"| sum of the stages | {total:.3f} | | |",
-              f"| whole train_step | {whole_s:.3f} | {env_steps / whole_s:,.0f} env steps/s | {compile_s:.0f} |"]
-    finish_report(lines, args.out)
+
+    def table() -> list[str]:
+        lines = [f"### Stage times of one iteration — {jax.devices()[0].device_kind}, {datetime.date.today()}, "
+                 f"commit {git_commit()}",
+                 "", f"{args.task} / {args.method}, {args.trajectories} trajectories x {members} member(s), "
+                 f"{env_steps:,} env steps per iteration (and {args.eval_episodes} mean-action episode(s) per member "
+                 f"in the rollout); medians of {args.repeats} runs", "",
+                 "| stage | s | share of the stage sum | compile s |", "|---|---|---|---|"]
+        total = sum(run_s for _, run_s, _ in rows)
+        lines += [f"| {name} | {run_s:.3f} | {run_s / total:.0%} | {c:.0f} |" for name, run_s, c in rows]
+        lines.append(f"| sum of the stages | {total:.3f} | | |")
+        lines += [f"| whole train_step | {whole_s:.3f} | {env_steps / whole_s:,.0f} env steps/s | {c:.0f} |"
+                  for c, whole_s in whole]
+        return lines
+
+    # A signal (the call's time limit) still writes the stages timed so far.
+    with report_even_if_stopped(table, args.out):
+        for name, fn, inputs in stages:
+            compile_s, run_s, out = timed(jax.vmap(fn), *(values[i] for i in inputs), repeats=args.repeats)
+            rows.append((name, run_s, compile_s))
+            print(f"{name}: {run_s:.3f} s (compile {compile_s:.0f} s)", flush=True)
+            if name.startswith("collect"):
+                values["trajectory"] = jax.vmap(lambda batch: train.split_evaluation(config, batch)[0])(out)
+            elif name.startswith("reward"):
+                values["rewards"] = out[1]
+            elif name.startswith("advantage"):
+                values["advantages"], values["targets"] = out
+        compile_s, whole_s, _ = timed(train.vmap_members(train_step), states, repeats=args.repeats)
+        whole.append((compile_s, whole_s))
+    finish_report(table(), args.out)
 
 
 if __name__ == "__main__":

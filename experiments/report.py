@@ -5,7 +5,10 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import signal
 import subprocess
+import sys
+from collections.abc import Callable, Iterator
 
 
 def git_commit() -> str:
@@ -23,6 +26,33 @@ def finish_report(lines: list[str], out: str | None) -> None:
     if out:
         with open(out, "a") as f:
             f.write(text + "\n")
+
+
+STOPPED_LINE = "(stopped by a signal before the end: only the rows above ran)"
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def report_even_if_stopped(lines_so_far: Callable[[], list[str]], out: str | None) -> Iterator[None]:
+    """Inside, SIGTERM (``timeout``, a device call's limit) and Ctrl-C print and append (``finish_report``) the
+    table of what ran so far, ``lines_so_far()`` and ``STOPPED_LINE``, then exit with status 130.
+
+    A benchmark cut short by its call's limit used to write nothing: on 2026-12-24 bench_env.py timed 7 of 8
+    programs in a 390 s call and its table was lost (RESULTS.md). The exit is ``os._exit``, so programs still
+    compiling in worker threads do not hold the process until they finish.
+    """
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        yield
+    except KeyboardInterrupt:
+        finish_report(lines_so_far() + ["", STOPPED_LINE], out)
+        sys.stdout.flush()
+        os._exit(130)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @contextlib.contextmanager
