@@ -29,7 +29,8 @@ import numpy as np
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.envs import SimConfig, make
 from mjx_irl.envs.hand import mjx
-from report import finish_report, git_commit, gpu_timing_lock, report_even_if_stopped  # experiments/report.py
+from report import (finish_report, git_commit, gpu_timing_lock, in_worker,  # experiments/report.py
+                    report_even_if_stopped)
 
 VARIANTS = {
     "no contact cap": {"max_contact_points": -1},
@@ -177,7 +178,7 @@ def main() -> None:
         print(f"compiled {len(jobs)} programs in {time.perf_counter() - start:.0f} s", flush=True)
         with gpu_timing_lock():
             for job in jobs:
-                row = time_job(job, args.steps, args.repeats)
+                row = in_worker(time_job, job, args.steps, args.repeats)  # a signal need not wait for it
                 lines.append(f"| {row['task']} | {row['setting']} | {row['batch']} | {row['steps_per_s']:,.0f} | "
                              f"{row['compile_s']:.0f} | {row['contact_pairs']} | {row['contact_slots']} | "
                              f"{row['constraint_rows']} | {row['finite']} |")

@@ -28,7 +28,7 @@ from mjx_irl import train
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import make
-from report import finish_report, git_commit, report_even_if_stopped  # experiments/report.py
+from report import finish_report, git_commit, in_worker, report_even_if_stopped  # experiments/report.py
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demos"
 
@@ -112,7 +112,8 @@ def main() -> None:
     # A signal (the call's time limit) still writes the stages timed so far.
     with report_even_if_stopped(table, args.out):
         for name, fn, inputs in stages:
-            compile_s, run_s, out = timed(jax.vmap(fn), *(values[i] for i in inputs), repeats=args.repeats)
+            compile_s, run_s, out = in_worker(timed, jax.vmap(fn), *(values[i] for i in inputs),
+                                              repeats=args.repeats)
             rows.append((name, run_s, compile_s))
             print(f"{name}: {run_s:.3f} s (compile {compile_s:.0f} s)", flush=True)
             if name.startswith("collect"):
@@ -121,7 +122,7 @@ def main() -> None:
                 values["rewards"] = out[1]
             elif name.startswith("advantage"):
                 values["advantages"], values["targets"] = out
-        compile_s, whole_s, _ = timed(train.vmap_members(train_step), states, repeats=args.repeats)
+        compile_s, whole_s, _ = in_worker(timed, train.vmap_members(train_step), states, repeats=args.repeats)
         whole.append((compile_s, whole_s))
     finish_report(table(), args.out)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import fcntl
 import os
@@ -9,6 +10,9 @@ import signal
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
+from typing import TypeVar
+
+T = TypeVar("T")
 
 
 def git_commit() -> str:
@@ -38,21 +42,43 @@ def _interrupt(signum, frame):
 @contextlib.contextmanager
 def report_even_if_stopped(lines_so_far: Callable[[], list[str]], out: str | None) -> Iterator[None]:
     """Inside, SIGTERM (``timeout``, a device call's limit) and Ctrl-C print and append (``finish_report``) the
-    table of what ran so far, ``lines_so_far()`` and ``STOPPED_LINE``, then exit with status 130.
+    table of what ran so far, ``lines_so_far()`` and ``STOPPED_LINE``, then exit with status 130 (as
+    ``python -m mjx_irl.run`` does on either signal).
 
     A benchmark cut short by its call's limit used to write nothing: on 2026-12-24 bench_env.py timed 7 of 8
     programs in a 390 s call and its table was lost (RESULTS.md). The exit is ``os._exit``, so programs still
-    compiling in worker threads do not hold the process until they finish.
+    compiling in worker threads do not hold the process until they finish; further signals are ignored while the
+    table is written. Python runs the handler only between bytecodes of the main thread: wrap long XLA calls of
+    the main thread in ``in_worker``.
     """
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         yield
     except KeyboardInterrupt:
-        finish_report(lines_so_far() + ["", STOPPED_LINE], out)
-        sys.stdout.flush()
-        os._exit(130)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            finish_report(lines_so_far() + ["", STOPPED_LINE], out)
+            sys.stdout.flush()
+        finally:
+            os._exit(130)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if previous is not None:  # None: a handler installed outside Python, which cannot be put back
+            signal.signal(signal.SIGTERM, previous)
+
+
+def in_worker(fn: Callable[..., T], *args, **kwargs) -> T:
+    """``fn(*args, **kwargs)`` in a worker thread, the main thread waiting on it where a signal can interrupt the wait.
+
+    An XLA compilation or run on the main thread is one C call, during which Python defers its signal handlers
+    (a SIGTERM during a 100 s compilation would take effect only after it, perhaps after the call's limit). The
+    worker is not joined if ``report_even_if_stopped`` exits meanwhile.
+    """
+    pool = concurrent.futures.ThreadPoolExecutor(1)
+    try:
+        return pool.submit(fn, *args, **kwargs).result()
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
 
 
 @contextlib.contextmanager

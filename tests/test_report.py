@@ -14,22 +14,19 @@ sys.path.insert(0, str(EXPERIMENTS))
 
 from report import STOPPED_LINE  # noqa: E402
 
-# A stand-in benchmark: two rows timed, then a third "program" that compiles for a minute in a worker thread,
-# as bench_env.py's compile pool does, while the main thread waits on it.
+# A stand-in benchmark: two rows timed, then a third "program" that runs for a minute in a worker thread
+# (``report.in_worker``, as bench_env.py and profile_stages.py run their compilations and timings) while the main
+# thread waits on it.
 BENCHMARK = textwrap.dedent("""
-    import concurrent.futures, sys, time
+    import sys, time
     sys.path.insert(0, {experiments!r})
-    from report import finish_report, report_even_if_stopped
+    from report import finish_report, in_worker, report_even_if_stopped
     lines = ["| program | s |", "|---|---|"]
     with report_even_if_stopped(lambda: lines, {out!r}):
         for name in ("a", "b"):
             lines.append(f"| {{name}} | 1.0 |")
             print(lines[-1], flush=True)
-        pool = concurrent.futures.ThreadPoolExecutor(1)
-        try:
-            pool.submit(time.sleep, 60).result()
-        finally:
-            pool.shutdown(wait=False, cancel_futures=True)
+        in_worker(time.sleep, 60)
         lines.append("| c | 60.0 |")
     finish_report(lines, {out!r})
 """)
@@ -39,14 +36,15 @@ def test_a_benchmark_stopped_by_sigterm_writes_its_rows_and_says_it_stopped(tmp_
     out = tmp_path / "table.md"
     process = subprocess.Popen([sys.executable, "-c", BENCHMARK.format(experiments=str(EXPERIMENTS), out=str(out))],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    printed = []
-    wait_until(process, lambda: printed.append(process.stdout.readline().decode()) or "| b |" in printed[-1],
-               timeout_s=30, waiting_for="second row")
-    time.sleep(0.2)  # into the worker's minute
-    sent = time.monotonic()
-    process.send_signal(signal.SIGTERM)
-    assert process.wait(timeout=20) == 130
-    assert time.monotonic() - sent < 20  # not held until the worker's sleep ends
+    try:
+        printed = []
+        wait_until(process, lambda: printed.append(process.stdout.readline().decode()) or "| b |" in printed[-1],
+                   timeout_s=30, waiting_for="second row")
+        time.sleep(0.5)  # into the worker's minute
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=20) == 130  # not held until the worker's minute ends
+    finally:
+        process.kill()
     table = out.read_text()
     assert "| a | 1.0 |" in table and "| b | 1.0 |" in table and STOPPED_LINE in table
     assert "| c |" not in table
@@ -54,7 +52,7 @@ def test_a_benchmark_stopped_by_sigterm_writes_its_rows_and_says_it_stopped(tmp_
 
 def test_a_benchmark_that_ends_writes_no_stopped_line(tmp_path):
     out = tmp_path / "table.md"
-    script = BENCHMARK.replace("time.sleep, 60", "time.sleep, 0").format(experiments=str(EXPERIMENTS), out=str(out))
+    script = BENCHMARK.replace("in_worker(time.sleep, 60)", "in_worker(time.sleep, 0)").format(experiments=str(EXPERIMENTS), out=str(out))
     subprocess.run([sys.executable, "-c", script], check=True, capture_output=True, timeout=60)
     table = out.read_text()
     assert "| c | 60.0 |" in table and STOPPED_LINE not in table
