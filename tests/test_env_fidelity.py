@@ -33,19 +33,32 @@ ONE_STEP_WORST_BOUND = {"hammer": 1e-2, "door": 6e-2, "pen": 5e-3, "relocate": 1
 
 
 @functools.cache
-def _one_step_with(task, sim):
+def _compiled(task, sim):
+    """The env and its jitted ``init_state`` (``dynamics`` static) and ``step``, each compiled once per module."""
     env = make(task, sim)
-    return env, jax.jit(lambda qpos, qvel, params, action: env.step(env.init_state(qpos, qvel, params), action))
+    return env, jax.jit(env.init_state, static_argnames="dynamics"), jax.jit(env.step)
+
+
+@functools.cache
+def _one_step_with(task, sim):
+    """(env, one_step(qpos, qvel, params, action) -> State after one env step from that physical state).
+
+    The step starts from positions alone (``dynamics=False``), as every reset does:
+    ``test_reset_computes_positions_only_and_changes_nothing`` checks that the step comes out the same.
+    """
+    env, init, step = _compiled(task, sim)
+    return env, lambda qpos, qvel, params, action: step(init(qpos, qvel, params, dynamics=False), action)
 
 
 @functools.cache
 def _pair(task):
     env, one_step = _one_step_with(task, SimConfig())  # compiled once, shared with the contact-cap test
     ref = make_reference(task)
+    _, init, _ = _compiled(task, SimConfig())
+    observe = jax.jit(env.observe)
 
-    @jax.jit
-    def evaluate(qpos, qvel, params):
-        return env.observe(env.make_data(qpos, qvel, params), params)
+    def evaluate(qpos, qvel, params):  # everything mj_forward computes: hammer's touch sensor needs the contacts
+        return observe(init(qpos, qvel, params).data, params)
 
     return env, ref, evaluate, one_step
 
@@ -176,6 +189,37 @@ def test_reset_distribution_matches_reference(task):
         np.testing.assert_allclose(ours.min(0), theirs.min(0), atol=0.03 * spread.max() + 1e-6, err_msg=name)
         np.testing.assert_allclose(ours.max(0), theirs.max(0), atol=0.03 * spread.max() + 1e-6, err_msg=name)
         np.testing.assert_allclose(ours.mean(0), theirs.mean(0), atol=0.1 * spread.max() + 1e-6, err_msg=name)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_reset_computes_positions_only_and_changes_nothing(task):
+    """``reset`` skips ``mjx.forward``'s dynamics; its observation (to float32 round-off) and the step that follows
+    (bit for bit) are those of a reset through the full ``mjx.forward`` (the ``mj_forward`` the reference's reset
+    runs).
+
+    The same compiled step runs from both states, so any field the step read from the reset data and that only the
+    dynamics fill (contacts, constraint forces, accelerations, sensors) would show here as a difference.
+    """
+    env, init, step = _compiled(task, SimConfig())
+    reset = jax.jit(env.reset)
+    rng = np.random.default_rng(1)
+    for seed in range(4):
+        light = reset(jax.random.PRNGKey(seed))
+        params = {k: v for k, v in light.info.items() if k not in ("truncation", "nan_action")}
+        full = init(*env.initial_qpos_qvel(params), params)
+        assert not np.any(np.asarray(light.data.qacc)) and np.any(np.asarray(full.data.qacc))  # dynamics skipped
+        # Two programs compute the positions (kinematics alone, and within forward), and XLA fuses them
+        # differently: hammer's observations differ by 1 float32 ulp in places (1.2e-7, 2026-12-25).
+        np.testing.assert_allclose(np.asarray(light.obs), np.asarray(full.obs), rtol=1e-6, atol=1e-6,
+                                   err_msg=f"{task} seed {seed}")
+        assert bool(light.metrics["goal_achieved"]) == bool(full.metrics["goal_achieved"])
+        action = jnp.asarray(rng.uniform(-1, 1, env.action_size), jnp.float32)
+        after_light, after_full = step(light, action), step(full, action)
+        for name in ("qpos", "qvel", "qacc_warmstart"):
+            np.testing.assert_array_equal(np.asarray(getattr(after_light.data, name)),
+                                          np.asarray(getattr(after_full.data, name)), err_msg=f"{task} {name}")
+        np.testing.assert_array_equal(np.asarray(after_light.obs), np.asarray(after_full.obs))
+        assert float(after_light.reward) == float(after_full.reward)
 
 
 def test_contact_cap_changes_nothing_until_reached():

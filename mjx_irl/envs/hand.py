@@ -356,20 +356,44 @@ class AdroitHandEnv:
         raise NotImplementedError
 
     # --- shared machinery -------------------------------------------------------------------------------------
-    def make_data(self, qpos: jax.Array, qvel: jax.Array, params: dict[str, jax.Array]) -> mjx.Data:
-        """MJX data holding a physical state and task parameters, with positions computed (``mjx.forward``)."""
+    def make_data(
+        self, qpos: jax.Array, qvel: jax.Array, params: dict[str, jax.Array], dynamics: bool = True
+    ) -> mjx.Data:
+        """MJX data holding a physical state and task parameters.
+
+        ``dynamics`` (static): everything the reference's ``mj_forward`` computes (``mjx.forward``: positions,
+        contacts, sensors, constraint forces, accelerations), or, when False, positions alone (``mjx.kinematics``;
+        contacts, forces, accelerations and sensors keep ``mjx.make_data``'s zeros). An env step needs no more than
+        the latter, since ``mjx.step`` recomputes everything from qpos, qvel, ctrl and ``qacc_warmstart`` (which
+        ``mjx.forward`` leaves at zero too), and the observations read positions only, apart from hammer's touch
+        sensor, which reads 0 at the reference's reset states as under ``mjx.forward``
+        (``test_env_fidelity.test_reset_computes_positions_only_and_changes_nothing``).
+        """
         data = mjx.make_data(self.mjx_model)
         data = data.replace(qpos=jnp.asarray(qpos, data.qpos.dtype), qvel=jnp.asarray(qvel, data.qvel.dtype))
-        return mjx.forward(self.task_model(params), data)
+        model = self.task_model(params)
+        return mjx.forward(model, data) if dynamics else mjx.kinematics(model, data)
 
     def reset(self, key: jax.Array) -> State:
+        """A fresh episode at the reference's initial state, with task parameters drawn from ``key``.
+
+        Positions only (``init_state(..., dynamics=False)``). Through ``mjx.forward`` every program that resets
+        compiled a second copy of the whole physics pipeline next to the step's, which recomputes all of it: the
+        paper preset's hammer setup took 101-104 s on the CPU against 74-77 s now (RESULTS.md, 2026-12-25).
+        """
         params = self.sample_params(key)
         qpos, qvel = self.initial_qpos_qvel(params)
-        return self.init_state(qpos, qvel, params)
+        return self.init_state(qpos, qvel, params, dynamics=False)
 
-    def init_state(self, qpos: jax.Array, qvel: jax.Array, params: dict[str, jax.Array]) -> State:
-        """A fresh episode's State at a given physical state (``reset`` uses the reference's initial one)."""
-        data = self.make_data(qpos, qvel, params)
+    def init_state(
+        self, qpos: jax.Array, qvel: jax.Array, params: dict[str, jax.Array], dynamics: bool = True
+    ) -> State:
+        """A fresh episode's State at a given physical state (``reset`` uses the reference's initial one).
+
+        ``dynamics`` (static) as in ``make_data``: False for states whose touch sensor reads 0 (nothing touches
+        hammer's nail), such as the reference's resets.
+        """
+        data = self.make_data(qpos, qvel, params, dynamics)
         obs, _, goal = self.observe(data, params)
         info = dict(params, truncation=jnp.bool_(False), nan_action=jnp.bool_(False))
         metrics = {"goal_achieved": goal, "step": jnp.int32(0), "contact_cap_reached": jnp.bool_(False)}

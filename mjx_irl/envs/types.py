@@ -18,7 +18,8 @@ class State:
     """One environment's state. Under ``vmap`` every leaf gains a leading batch axis.
 
     Attributes:
-      data: the simulator state (``mjx.Data`` for the Adroit tasks; any pytree for toy envs).
+      data: the simulator state (``mjx.Data`` for the Adroit tasks; any pytree for toy envs). After an Adroit
+        task's ``reset`` it holds positions only: contacts, forces and accelerations come with the first step.
       obs: (observation_size,) float32 observation after the last reset/step.
       reward: () float32 dense (engineered) reward of the last step; 0 after reset.
       done: () bool, true when the episode has ended (Adroit tasks end only at the horizon,
