@@ -100,7 +100,8 @@ def time_job(job: Job, steps: int, repeats: int) -> dict:
         _, ok = jax.block_until_ready(job.compiled(jax.random.PRNGKey(r + 1)))
         times.append(time.perf_counter() - start)
         finite &= bool(ok)
-    # The timed region includes the batched reset (one mjx.forward per env), < 1/steps of the work.
+    # The timed region includes the batched reset: positions only since 2026-12-25 (before, one mjx.forward
+    # per env, about one substep's work in 5 x steps).
     seconds = statistics.median(times)
     data = mjx.make_data(job.env.mjx_model)
     return {
