@@ -256,7 +256,7 @@ def episode_qpos(env, policy, key):
         return next_state, next_state.data.qpos
 
     _, qpos = jax.lax.scan(step, first, None, length=env.episode_length)
-    params = {k: v for k, v in first.info.items() if k not in ("truncation", "nan_action")}
+    params = env.task_params(first.info)
     return jnp.concatenate([first.data.qpos[None], qpos]), params
 
 

@@ -205,7 +205,7 @@ def test_reset_computes_positions_only_and_changes_nothing(task):
     rng = np.random.default_rng(1)
     for seed in range(4):
         light = reset(jax.random.PRNGKey(seed))
-        params = {k: v for k, v in light.info.items() if k not in ("truncation", "nan_action")}
+        params = env.task_params(light.info)
         full = init(*env.initial_qpos_qvel(params), params)
         assert not np.any(np.asarray(light.data.qacc)) and np.any(np.asarray(full.data.qacc))  # dynamics skipped
         # Two programs compute the positions (kinematics alone, and within forward), and XLA fuses them

@@ -52,7 +52,8 @@ def test_a_benchmark_stopped_by_sigterm_writes_its_rows_and_says_it_stopped(tmp_
 
 def test_a_benchmark_that_ends_writes_no_stopped_line(tmp_path):
     out = tmp_path / "table.md"
-    script = BENCHMARK.replace("in_worker(time.sleep, 60)", "in_worker(time.sleep, 0)").format(experiments=str(EXPERIMENTS), out=str(out))
+    script = BENCHMARK.replace("in_worker(time.sleep, 60)", "in_worker(time.sleep, 0)").format(
+        experiments=str(EXPERIMENTS), out=str(out))
     subprocess.run([sys.executable, "-c", script], check=True, capture_output=True, timeout=60)
     table = out.read_text()
     assert "| c | 60.0 |" in table and STOPPED_LINE not in table

@@ -399,6 +399,11 @@ class AdroitHandEnv:
         metrics = {"goal_achieved": goal, "step": jnp.int32(0), "contact_cap_reached": jnp.bool_(False)}
         return State(data, obs, jnp.float32(0.0), jnp.bool_(False), metrics, info)
 
+    def task_params(self, info: Mapping[str, jax.Array]) -> dict[str, jax.Array]:
+        """The task parameters the reset drew, from a ``State.info`` (without its ``truncation`` and ``nan_action``
+        flags, which ``init_state`` and ``step`` add)."""
+        return {k: v for k, v in info.items() if k not in ("truncation", "nan_action")}
+
     def initial_qpos_qvel(self, params: dict[str, jax.Array]) -> tuple[jax.Array, jax.Array]:
         """The reference resets to ``init_qpos`` (= qpos0) and zero velocity."""
         return self._init_qpos, jnp.zeros(self.mj_model.nv, jnp.float32)
@@ -425,7 +430,7 @@ class AdroitHandEnv:
         action = jnp.where(nan, 0.0, action)
         ctrl = self._act_mean + jnp.clip(action, -1.0, 1.0) * self._act_rng
         data = state.data.replace(ctrl=ctrl.astype(state.data.ctrl.dtype))
-        params = {k: v for k, v in state.info.items() if k not in ("truncation", "nan_action")}
+        params = self.task_params(state.info)
         model = self.task_model(params)
 
         def substep(_, carry):
