@@ -27,11 +27,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
-from mjx_irl.envs import SimConfig, make
+from mjx_irl.envs import SimConfig, default_sim, make
 from mjx_irl.envs.hand import mjx
 from report import (finish_report, git_commit, gpu_timing_lock, in_worker,  # experiments/report.py
                     report_even_if_stopped)
 
+# Each variant sets these fields on the task's defaults (envs.default_sim).
 VARIANTS = {
     "no contact cap": {"max_contact_points": -1},
     "contact cap 32": {"max_contact_points": 32},  # the default until 2026-12-24 (16 now: RESULTS.md, "Contact cap 16")
@@ -41,7 +42,9 @@ VARIANTS = {
     "ls_iterations=6": {"ls_iterations": 6},  # the default from 2026-12-15 to 2026-12-24 (RESULTS.md, "Line search 4")
     # one Newton iteration less per physics step: at 3 the released hammer and door experts and our relocate policy
     # keep their MJX success, our pen policy drops from 84 % to 68 % (2 loses the experts, 1 diverges: RESULTS.md,
-    # "Small batches"); these tell how the small-batch time scales with the solver loop
+    # "Small batches"); these tell how the small-batch time scales with the solver loop. Hammer's default is 3
+    # since 2026-12-25 (RESULTS.md, "Newton 3 for hammer"): 4 is the others' default and hammer's until then.
+    "solver_iterations=4": {"solver_iterations": 4},
     "solver_iterations=3": {"solver_iterations": 3},
     "solver_iterations=2": {"solver_iterations": 2},
     "no hand self-collisions": {"hand_self_collisions": False},
@@ -157,14 +160,14 @@ def main() -> None:
              "| task | setting | batch | env steps/s | compile s | contact pairs | contact slots | constraint rows "
              "| finite |", "|---|---|---|---|---|---|---|---|---|"]
 
-    jobs = [Job(task, batch, "default", SimConfig())
+    jobs = [Job(task, batch, "default", default_sim(task))
             for task in args.tasks.split(",") for batch in (int(b) for b in args.batches.split(",") if b)]
     if args.variants:
         names = args.variant_names.split(",") if args.variant_names else list(VARIANTS)
         unknown = sorted(set(names) - set(VARIANTS))
         if unknown:
             parser.error(f"unknown --variant-names {unknown}; known: {', '.join(VARIANTS)}")
-        jobs += [Job(task, batch, name, dataclasses.replace(SimConfig(), **VARIANTS[name]))
+        jobs += [Job(task, batch, name, dataclasses.replace(default_sim(task), **VARIANTS[name]))
                  for task in args.variant_tasks.split(",") for batch in (int(b) for b in args.variant_batches.split(","))
                  for name in names]
     # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers). A signal (the call's

@@ -9,8 +9,8 @@ code (reset, reward, success), while the physics comes from one of these models,
 - ``reference``: the shipped model, as the reference env builds it;
 - ``reference-no-noslip``: the same without its noslip solver (MJX has none);
 - ``ours``: our edited model (``make(task).mj_model``: stand-in geometry, explicit contact pairs, no noslip) with
-  the reference's solver iterations, since MJX's 4 Newton iterations converge like them (RESULTS.md);
-- ``ours-elliptic``: the same under ``SimConfig(cone="elliptic")``.
+  the reference's solver iterations, since MJX's 3-4 Newton iterations converge like them (RESULTS.md);
+- ``ours-elliptic``: the same with elliptic friction cones (``SimConfig.cone``).
 
 A model on which the planner succeeds far less (or far more) than on the reference is harder (easier) to
 manipulate than the task; far more is how the pen's mis-scaled prism twin was found (RESULTS.md, 2026-12-16:
@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import datetime
 import statistics
 
 from mjx_irl import mppi
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
-from mjx_irl.envs import SimConfig, make
+from mjx_irl.envs import default_sim, make
 from mjx_irl.envs.reference import make_reference, use_model
 from report import finish_report, git_commit  # experiments/report.py
 
@@ -38,7 +39,7 @@ def model_factory(name: str, task: str):
     relocate's target, door's frame, hammer's board) into the model: envs alive at once must not share one."""
     model = None
     if name.startswith("ours"):
-        sim = {"ours": SimConfig(), "ours-elliptic": SimConfig(cone="elliptic")}[name]
+        sim = dataclasses.replace(default_sim(task), cone={"ours": "pyramidal", "ours-elliptic": "elliptic"}[name])
         model = make(task, sim).mj_model
 
     def make_env(task: str):

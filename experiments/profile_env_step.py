@@ -39,7 +39,7 @@ import jax
 
 from bench_env import VARIANTS, Job, compile_job, time_job  # experiments/bench_env.py
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
-from mjx_irl.envs import SimConfig
+from mjx_irl.envs import default_sim
 from report import finish_report, git_commit  # experiments/report.py
 
 # Host-thread lines of Python itself say nothing about the program.
@@ -248,7 +248,7 @@ def main() -> None:
     # back without them. JAX fixes the cache's on/off at a process's first compilation, so this comes before any.
     jax.config.update("jax_enable_compilation_cache", False)
 
-    sim = dataclasses.replace(SimConfig(), **VARIANTS[args.variant]) if args.variant else SimConfig()
+    sim = dataclasses.replace(default_sim(args.task), **VARIANTS[args.variant] if args.variant else {})
     with mjx_stage_scopes():  # named scopes only: the same operations as bench_env.py's program
         job = compile_job(Job(args.task, args.batch, args.variant or "default", sim), args.steps)
     untraced = time_job(job, args.steps, args.repeats)  # warms up, then bench_env's figure for this program

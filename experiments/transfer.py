@@ -44,7 +44,7 @@ def main() -> None:
     parser.add_argument("--json", help="write the results to this JSON file")
     args = parser.parse_args()
     try:
-        sim = mjx_sim_config(args.policy, args.sim)
+        sim = mjx_sim_config(args.task, args.policy, args.sim)
     except (ValueError, ExportError) as error:
         parser.error(str(error))
     options = {}

@@ -10,9 +10,9 @@ the DAPG v0 horizon, and count an episode as a success when the goal holds on mo
 mj_envs' ``evaluate_success``. Returns are sums of the DAPG v0 dense reward.
 
 The MJX backend simulates with the settings an export records (its ``spec.json`` "sim": those the run trained
-under), else with ``envs.SimConfig``'s defaults (a policy npz, an export from before 2026-12-24);
+under), else with the task's defaults (``envs.default_sim``: a policy npz, an export from before 2026-12-24);
 ``--sim NAME=VALUE`` (repeatable) changes a field on top of them. The printed line names every setting that
-differs from the defaults, and the JSON's ``sim`` holds them all.
+differs from the task's defaults, and the JSON's ``sim`` holds them all.
 
 ``--action-noise-std STD`` adds independent N(0, STD^2) noise (normalised action units, the range [-1, 1]) to every
 action, before the env clips it; ``policy`` uses the policy's own per-dim std (``exp(log_std)``: its sampled
@@ -105,25 +105,26 @@ def nonfinite_episodes(observations: np.ndarray, rewards: np.ndarray) -> np.ndar
     return ~np.isfinite(observations).all(axis=(0, 2)) | ~np.isfinite(rewards).all(axis=0)
 
 
-def mjx_sim_config(policy_path, items=()):
-    """The ``envs.SimConfig`` to evaluate ``policy_path`` under: an export's recorded one, else the defaults, with
-    the ``NAME=VALUE`` ``items`` set on top (``envs.sim_changes``; ValueError for a bad one, ``export.ExportError``
-    for a recorded entry this version cannot read)."""
+def mjx_sim_config(task: str, policy_path, items=()):
+    """The ``envs.SimConfig`` to evaluate ``policy_path`` under on ``task``: an export's recorded one, else the
+    task's defaults (``envs.default_sim``), with the ``NAME=VALUE`` ``items`` set on top (``envs.sim_changes``;
+    ValueError for a bad one, ``export.ExportError`` for a recorded entry this version cannot read)."""
     from mjx_irl import export
-    from mjx_irl.envs import SimConfig, sim_config
+    from mjx_irl.envs import default_sim, sim_config
 
-    path = Path(policy_path)
+    path, defaults = Path(policy_path), default_sim(task)
     recorded = None
     if path.is_dir() and (path / export.SPEC_FILE).exists():
-        recorded = export.recorded_sim(export.read_spec(path), where=path)
-    return sim_config(items, recorded or SimConfig())
+        recorded = export.recorded_sim(export.read_spec(path), defaults, where=path)
+    return sim_config(items, recorded or defaults)
 
 
-def sim_label(sim) -> str:
-    """``NAME=VALUE`` of each field of ``sim`` that differs from ``SimConfig()``, comma-separated ("" if none)."""
-    from mjx_irl.envs import sim_differences
+def sim_label(task: str, sim) -> str:
+    """``NAME=VALUE`` of each field of ``sim`` that differs from the task's defaults, comma-separated ("" if
+    none)."""
+    from mjx_irl.envs import default_sim, sim_differences
 
-    return ",".join(f"{name}={value}" for name, value in sim_differences(sim))
+    return ",".join(f"{name}={value}" for name, value in sim_differences(sim, default_sim(task)))
 
 
 def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
@@ -140,7 +141,7 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
     from mjx_irl.rl.rollout import rollout
 
     std = parse_action_noise_std(action_noise_std)
-    sim = mjx_sim_config(policy_path) if sim is None else sim
+    sim = mjx_sim_config(task, policy_path) if sim is None else sim
     env = make(task, sim)
     policy, deterministic = noisy_policy(load_policy_npz(_policy_path(policy_path)), std)
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
@@ -325,7 +326,7 @@ def render_video(task: str, policy_path, out: str | Path, seed: int = 0, sim=Non
     from mjx_irl.envs.hand import FRAME_SKIP
     from mjx_irl.rl.policy import load_policy_npz
 
-    env = make(task, mjx_sim_config(policy_path) if sim is None else sim)
+    env = make(task, mjx_sim_config(task, policy_path) if sim is None else sim)
     renderer = make_renderer(env.mj_model)
     policy = load_policy_npz(_policy_path(policy_path))
     key = jax.random.split(jax.random.PRNGKey(seed), 1)[0]
@@ -376,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
                              "default, as mj_envs' evaluation); 'policy': the policy's own std (its sampled actions)")
     parser.add_argument("--sim", action="append", default=[], metavar="NAME=VALUE",
                         help="set a field of the MJX env's SimConfig (repeatable), on top of the settings an export "
-                             "records (else the defaults); e.g. ls_iterations=6")
+                             "records (else the task's defaults); e.g. ls_iterations=6")
     args = parser.parse_args(argv)
     from mjx_irl.cli import avoid_cpu_cholesky_deadlock, enable_compilation_cache
     from mjx_irl.export import ExportError
@@ -393,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.sim and args.backend != "mjx":
         return _error("--sim sets the MJX env's settings; the mujoco backend simulates the shipped model")
     try:
-        sim = mjx_sim_config(args.policy, args.sim)
+        sim = mjx_sim_config(args.task, args.policy, args.sim)
     except (ValueError, ExportError) as e:
         return _error(e)
     if args.episodes < 1:
@@ -414,7 +415,7 @@ def main(argv: list[str] | None = None) -> int:
         result = evaluate_reference(args.task, args.policy, args.episodes, args.seed, action_noise_std=noise_std)
     actions = ("mean actions" if noise_std == 0.0 else "the policy's own action noise" if noise_std == POLICY_STD
                else f"action noise std {noise_std:g}")
-    settings = f", {sim_label(sim)}" if args.backend == "mjx" and sim_label(sim) else ""
+    settings = f", {sim_label(args.task, sim)}" if args.backend == "mjx" and sim_label(args.task, sim) else ""
     print(
         f"{result['task']} [{result['backend']}{settings}] {result['episodes']} episodes, {actions}: "
         f"success {result['success_rate']:.0%}, return {result['return_mean']:.1f} ± {result['return_std']:.1f}"

@@ -230,15 +230,16 @@ def read_spec(directory: str | os.PathLike) -> dict[str, Any]:
     return spec
 
 
-def recorded_sim(spec: Mapping[str, Any], where: Any = ""):
-    """The ``envs.SimConfig`` an export's spec records; None where it records none (an export from before
-    2026-12-24 or of a test task). Raises ``ExportError`` for an entry this version cannot read."""
+def recorded_sim(spec: Mapping[str, Any], base, where: Any = ""):
+    """The ``envs.SimConfig`` an export's spec records, a field it lacks (added since) taken from ``base`` (the
+    task's defaults, ``envs.default_sim``); None where it records none (an export from before 2026-12-24 or of a
+    test task). Raises ``ExportError`` for an entry this version cannot read."""
     if spec.get("sim") is None:
         return None
     from mjx_irl.envs import sim_config_from_json
 
     try:
-        return sim_config_from_json(spec["sim"])
+        return sim_config_from_json(spec["sim"], base)
     except (TypeError, ValueError) as error:
         raise ExportError(f"export {where}: its sim entry is not this version's SimConfig ({error})") from None
 

@@ -120,7 +120,8 @@ class RunOptions:
       demos: absolute path of the demonstrations, None for none (npg).
       fixed_reward: absolute path of a reward export to train on, None to learn or use the env's.
       cone: the MJX contacts' friction cone (``SimConfig.cone``).
-      sim: ``((name, value), ...)``, the other ``SimConfig`` fields ``--sim`` set, sorted by name.
+      sim: ``((name, value), ...)``, the other ``SimConfig`` fields ``--sim`` set on the task's defaults
+        (``envs.default_sim``), sorted by name.
       demo_weight, demo_weight_decay: DAPG's lambda0 and lambda1 (``DAPGConfig``), None for its defaults.
       evaluation_episodes: mean-action episodes per iteration and member (``TrainConfig.evaluation_episodes``).
       bc_epochs: epochs of the behaviour-cloning warm start (``BCConfig.epochs``), None for its default.
@@ -174,10 +175,11 @@ class RunOptions:
         return cls(**data)
 
 
-# What a run started before ``--sim`` existed simulated, where today's SimConfig differs (6 line-search iterations
+# What a run started before ``--sim`` existed simulated, where today's defaults differ (6 line-search iterations
 # from 2026-12-15 to 2026-12-24: RESULTS.md, "Line search 4"; a contact cap of 32 until 2026-12-24's thirty-first
-# session: "Contact cap 16"), so that resuming it continues the same physics. Runs since record their SimConfig.
-LEGACY_SIM = (("ls_iterations", 6), ("max_contact_points", 32))
+# session: "Contact cap 16"; 4 Newton iterations on every task until 2026-12-25, hammer's 3 since: "Newton 3 for
+# hammer"), so that resuming it continues the same physics. Runs since record their SimConfig.
+LEGACY_SIM = (("ls_iterations", 6), ("max_contact_points", 32), ("solver_iterations", 4))
 
 
 def sim_overrides(task: str, cone: str, recorded: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
@@ -186,7 +188,8 @@ def sim_overrides(task: str, cone: str, recorded: Mapping[str, Any]) -> tuple[tu
     lacks (added to SimConfig since) takes its default; one SimConfig lacks is a ValueError."""
     from mjx_irl.envs import sim_config_from_json, sim_differences
 
-    changed = sim_differences(sim_config_from_json(recorded), sim_config_of(task, cone))
+    today = sim_config_of(task, cone)
+    changed = sim_differences(sim_config_from_json(recorded, today), today)
     return tuple(sorted((name, value) for name, value in changed if name != "cone"))
 
 
@@ -348,9 +351,10 @@ def build_parser() -> argparse.ArgumentParser:
              "lacks (experiments/RESULTS.md, door transfer)")
     add("--sim", type=_sim_item, action="append", metavar="NAME=VALUE",
         help="set the MJX env's SimConfig.NAME to VALUE (repeatable), e.g. max_contact_points=32 or "
-             "ls_iterations=6 (the defaults until 2026-12-24) or solver_iterations=3. Default: none, SimConfig's "
-             "values (mjx_irl/envs/hand.py, each with its source in experiments/RESULTS.md); the friction cone is "
-             "--cone. --resume continues with the settings the run recorded")
+             "ls_iterations=6 (the defaults until 2026-12-24) or solver_iterations=4 (hammer's until 2026-12-25). "
+             "Default: none, the task's values (SimConfig's in mjx_irl/envs/hand.py, each with its source in "
+             "experiments/RESULTS.md, hammer's 3 Newton iterations in mjx_irl/envs/hammer.py); the friction cone "
+             "is --cone. --resume continues with the settings the run recorded")
     add("--demo-weight", type=cli.validate_demo_weight, metavar="LAMBDA0",
         help=f"dapg: weight of the demonstrations in the policy gradient at iteration 0, lambda0 (>= 0). Default "
              f"{DAPGConfig.lambda0} (DAPG paper; the IRL authors' code and hand_dapg dapg.txt: 0.01)")
@@ -602,13 +606,13 @@ def task_sizes(task: str) -> tuple[int, int]:
 
 
 def sim_config_of(task: str, cone: str = "pyramidal", sim: tuple[tuple[str, Any], ...] = ()):
-    """The MJX settings of a run's env: ``SimConfig(cone=cone)`` with the ``sim`` fields set (RunOptions.sim);
-    None for the test tasks, which have none."""
+    """The MJX settings of a run's env: the task's defaults (``envs.default_sim``) with ``cone`` and the ``sim``
+    fields set (RunOptions.sim); None for the test tasks, which have none."""
     if task in TEST_TASKS:
         return None
-    from mjx_irl.envs import SimConfig
+    from mjx_irl.envs import default_sim
 
-    return SimConfig(cone=cone, **dict(sim))
+    return dataclasses.replace(default_sim(task), cone=cone, **dict(sim))
 
 
 def make_env(task: str, cone: str = "pyramidal", sim: tuple[tuple[str, Any], ...] = ()):

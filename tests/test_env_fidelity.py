@@ -5,6 +5,7 @@ Per task, one compile of each jitted function for the whole module (MJX compiles
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -13,7 +14,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_irl.envs import TASKS, SimConfig, make
+from mjx_irl.envs import TASKS, SimConfig, default_sim, make
 from mjx_irl.envs.reference import evaluate_at_state, make_reference, set_state, v0_reward
 
 NUM_RESET_STATES = 5
@@ -52,9 +53,9 @@ def _one_step_with(task, sim):
 
 @functools.cache
 def _pair(task):
-    env, one_step = _one_step_with(task, SimConfig())  # compiled once, shared with the contact-cap test
+    env, one_step = _one_step_with(task, default_sim(task))  # compiled once, shared with the contact-cap test
     ref = make_reference(task)
-    _, init, _ = _compiled(task, SimConfig())
+    _, init, _ = _compiled(task, default_sim(task))
     observe = jax.jit(env.observe)
 
     def evaluate(qpos, qvel, params):  # everything mj_forward computes: hammer's touch sensor needs the contacts
@@ -129,13 +130,14 @@ def test_one_step_same_physics(task, record_property):
 
 
 def test_elliptic_cones_keep_hammer_one_step_physics():
-    """The noslip stand-in (``SimConfig(cone="elliptic")``) against the shipped reference, hammer's bounds.
+    """The noslip stand-in (``--cone elliptic``: hammer's defaults with elliptic cones) against the shipped
+    reference, hammer's bounds.
 
     Its condim-3, least-friction self-collision pairs must act like the shipped frictionless condim-1 ones: with
     the pairs dropped instead, the worst state moved from 1.5e-3 to 2.0e-2, above the bound (RESULTS.md, 2026-12-15).
     Door is not held to its bound here: one of its states moves to 7.7e-2 under elliptic cones (RESULTS.md).
     """
-    env, one_step = _one_step_with("hammer", SimConfig(cone="elliptic"))
+    env, one_step = _one_step_with("hammer", dataclasses.replace(default_sim("hammer"), cone="elliptic"))
     assert env.mj_model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
     diffs = _one_step_diffs("hammer", env, one_step)
     print(f"hammer, elliptic cones: median {np.median(diffs):.2e}, worst {max(diffs):.2e}")
@@ -200,7 +202,7 @@ def test_reset_computes_positions_only_and_changes_nothing(task):
     The same compiled step runs from both states, so any field the step read from the reset data and that only the
     dynamics fill (contacts, constraint forces, accelerations, sensors) would show here as a difference.
     """
-    env, init, step = _compiled(task, SimConfig())
+    env, init, step = _compiled(task, default_sim(task))
     reset = jax.jit(env.reset)
     rng = np.random.default_rng(1)
     for seed in range(4):

@@ -36,15 +36,17 @@ def test_a_reference_option_changes_the_simulation_and_a_wrong_name_is_refused()
 
 
 def test_sim_options_set_simconfig_fields_by_their_type_and_refuse_the_rest():
-    sim = sim_config(["solver_iterations=1", "hand_self_collisions=false", "cone=elliptic", "solver=cg"])
+    sim = sim_config(["solver_iterations=1", "hand_self_collisions=false", "cone=elliptic", "solver=cg"], SimConfig())
     assert (sim.solver_iterations, sim.hand_self_collisions, sim.cone, sim.solver) == (1, False, "elliptic", "cg")
     assert sim.ls_iterations == SimConfig().ls_iterations
-    assert sim_config([]) == SimConfig()
+    assert sim_config([], SimConfig()) == SimConfig()
+    hammer = SimConfig(solver_iterations=3)  # on top of a task's defaults, hammer's here
+    assert sim_config(["ls_iterations=6"], hammer) == SimConfig(solver_iterations=3, ls_iterations=6)
     for item, message in [("solvers=1", "unknown field 'solvers'"), ("solver_iterations=1.5", "takes an integer"),
                           ("hand_self_collisions=maybe", "takes true or false"), ("cone=round", "cone must be"),
                           ("solver=lu", "solver must be")]:
         with pytest.raises(ValueError, match=message):
-            sim_config([item])
+            sim_config([item], SimConfig())
 
 
 def _random_steps(env, seed=0, steps=10):

@@ -229,17 +229,20 @@ def test_evaluate_checks_the_export_spec_against_the_task(trained, door_policy_e
 def test_an_export_carries_its_runs_mjx_settings_and_evaluate_simulates_with_them(trained, tmp_path, monkeypatch,
                                                                                     capsys):
     """The SimConfig a run trained under travels with its export; evaluate (and transfer.py) build the MJX env with
-    it, --sim changes a field on top; a policy npz or an export from before 2026-12-24 gets the defaults."""
+    it, --sim changes a field on top; a policy npz or an export from before 2026-12-24 gets the task's defaults
+    (hammer's 3 Newton iterations, SimConfig's elsewhere)."""
     trained_under = SimConfig(ls_iterations=6, max_contact_points=24)
     monkeypatch.setattr(PointMass, "sim", trained_under, raising=False)  # as if the run's env were an Adroit one
     (out,) = export.export_members(trained[0], [0], [tmp_path / "export"])
     spec = export.read_spec(out)
     assert spec["sim"] == dataclasses.asdict(trained_under)
-    assert export.recorded_sim(spec) == trained_under
-    assert evaluate.mjx_sim_config(out) == trained_under
-    assert evaluate.mjx_sim_config(out, ["solver_iterations=2"]) == dataclasses.replace(trained_under,
-                                                                                        solver_iterations=2)
-    assert evaluate.mjx_sim_config(out / "policy.npz") == SimConfig()
+    assert export.recorded_sim(spec, SimConfig()) == trained_under
+    for task in ("door", "hammer"):  # the recorded settings, whatever the task's defaults
+        assert evaluate.mjx_sim_config(task, out) == trained_under
+    assert evaluate.mjx_sim_config("door", out, ["solver_iterations=2"]) == dataclasses.replace(trained_under,
+                                                                                                solver_iterations=2)
+    assert evaluate.mjx_sim_config("door", out / "policy.npz") == SimConfig()
+    assert evaluate.mjx_sim_config("hammer", out / "policy.npz") == SimConfig(solver_iterations=3)
 
     def edited(source: Path, name: str, **changes):
         copy = shutil.copytree(source, tmp_path / name)
@@ -251,11 +254,15 @@ def test_an_export_carries_its_runs_mjx_settings_and_evaluate_simulates_with_the
 
     old = shutil.copytree(out, tmp_path / "old")
     (old / "spec.json").write_text(json.dumps({key: value for key, value in spec.items() if key != "sim"}))
-    assert evaluate.mjx_sim_config(old) == SimConfig()
-    # A field added to SimConfig after the export was written takes its default; one this version lacks is refused.
-    assert evaluate.mjx_sim_config(edited(out, "older", solver=None)) == trained_under
+    assert evaluate.mjx_sim_config("door", old) == SimConfig()
+    assert evaluate.mjx_sim_config("hammer", old) == SimConfig(solver_iterations=3)
+    # A field added to SimConfig after the export was written takes the task's default; one this version lacks is
+    # refused.
+    assert evaluate.mjx_sim_config("door", edited(out, "older", solver=None)) == trained_under
+    assert evaluate.mjx_sim_config("hammer", edited(out, "older-hammer", solver_iterations=None)) == \
+        dataclasses.replace(trained_under, solver_iterations=3)
     with pytest.raises(export.ExportError, match="not this version's SimConfig"):
-        evaluate.mjx_sim_config(edited(out, "newer", warp_drive=1))
+        evaluate.mjx_sim_config("door", edited(out, "newer", warp_drive=1))
 
     # The CLI (evaluate's --task takes the Adroit tasks only: a door export written the same way).
     door = export.write_export(tmp_path / "door", init_policy(PolicyConfig(), jax.random.PRNGKey(0), 39, 28), None,

@@ -143,7 +143,12 @@ def test_sim_flags_reach_the_env_and_the_config_and_old_configs_read_as_the_sett
     del stored["sim"]  # a config.json written before the flag existed: the line search and contact cap of its time
     assert run.RunOptions.from_json(stored) == dataclasses.replace(default, sim=run.LEGACY_SIM)
     legacy = run.sim_config_of("door", "pyramidal", run.LEGACY_SIM)
-    assert (legacy.ls_iterations, legacy.max_contact_points) == (6, 32)
+    assert (legacy.ls_iterations, legacy.max_contact_points, legacy.solver_iterations) == (6, 32, 4)
+    # Hammer's own default (3 Newton iterations since 2026-12-25) is what a hammer run simulates unless --sim says
+    # otherwise; a run from before --sim existed simulated 4.
+    assert run.sim_config_of("hammer") == SimConfig(solver_iterations=3)
+    assert run.sim_config_of("hammer", "pyramidal", (("solver_iterations", 4),)) == SimConfig()
+    assert run.sim_config_of("hammer", "pyramidal", run.LEGACY_SIM).solver_iterations == 4
 
 
 def test_a_resume_simulates_what_its_run_recorded_whatever_the_defaults_are_now(tmp_path):
@@ -170,6 +175,12 @@ def test_a_resume_simulates_what_its_run_recorded_whatever_the_defaults_are_now(
     old_options, old_sim = resumed(lambda stored: stored["sim"].update(ls_iterations=6, max_contact_points=32))
     assert old_sim == SimConfig(ls_iterations=6, max_contact_points=32) != SimConfig()
     assert old_options.sim == (("ls_iterations", 6), ("max_contact_points", 32))
+    # A hammer run recorded at 4 Newton iterations (every task's default until 2026-12-25) resumes at 4, not at
+    # hammer's 3 of today; a field its record lacks takes hammer's default.
+    assert run.sim_overrides("hammer", "pyramidal", dataclasses.asdict(SimConfig())) == (("solver_iterations", 4),)
+    assert run.sim_overrides("hammer", "pyramidal", dataclasses.asdict(SimConfig(solver_iterations=3))) == ()
+    lacking = {name: value for name, value in dataclasses.asdict(SimConfig()).items() if name != "solver_iterations"}
+    assert run.sim_overrides("hammer", "pyramidal", lacking) == ()
     # --sim on resume may restate the run's settings (not only the ones it gave), never change them.
     resume = ["--resume", "--out", str(tmp_path)]
     restated = parser.parse_args(resume + ["--sim", "ls_iterations=6", "--sim", "solver_iterations=4"])

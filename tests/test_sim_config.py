@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_irl.envs import SimConfig, make
+from mjx_irl.envs import TASKS, SimConfig, default_sim, env_class, make
 from mjx_irl.envs.hand import SELF_COLLISION_FRICTION
 
 
@@ -27,6 +27,21 @@ def test_elliptic_cones_reach_the_model_with_the_self_collisions_as_near_frictio
         pyramidal.mj_model.npair - 19
     with pytest.raises(ValueError, match="cone must be"):
         SimConfig(cone="round")
+
+
+def test_each_task_simulates_its_own_defaults_and_an_explicit_config_overrides_them():
+    """Hammer's Newton solves converge in 3 iterations (RESULTS.md, "Newton 3 for hammer"); door's parity needs 4,
+    so the other tasks keep SimConfig's. ``make(task)`` builds the task's defaults into the model MJX is given;
+    ``make(task, sim)`` builds ``sim``."""
+    assert default_sim("hammer") == SimConfig(solver_iterations=3) != SimConfig()
+    for task in TASKS:
+        if task != "hammer":
+            assert default_sim(task) == SimConfig() == env_class(task).default_sim()
+    hammer = make("hammer")
+    assert hammer.sim == default_sim("hammer") and hammer.mj_model.opt.iterations == 3
+    assert make("hammer", SimConfig()).mj_model.opt.iterations == SimConfig().solver_iterations == 4
+    with pytest.raises(ValueError, match="hammer, door, pen, relocate"):
+        default_sim("hamer")
 
 
 def test_pen_is_a_prism_of_the_cylinder_s_size_against_the_hand_and_the_table():

@@ -25,10 +25,17 @@ def env_class(task: str) -> type[AdroitHandEnv]:
     return cls
 
 
-def make(task: str, sim: SimConfig = SimConfig()) -> AdroitHandEnv:
-    """Build the MJX env of an Adroit task. Raises ValueError for an unknown name."""
+def default_sim(task: str) -> SimConfig:
+    """The MJX settings ``make(task)`` simulates: ``SimConfig()``'s defaults with the task's own set
+    (``AdroitHandEnv.sim_defaults``). Raises ValueError for an unknown name."""
+    return env_class(task).default_sim()
+
+
+def make(task: str, sim: SimConfig | None = None) -> AdroitHandEnv:
+    """Build the MJX env of an Adroit task; ``sim`` None: the task's ``default_sim``. Raises ValueError for an
+    unknown name."""
     return env_class(task)(sim)
 
 
-__all__ = ["TASKS", "env_class", "make", "AdroitHandEnv", "SimConfig", "sim_changes", "sim_config", "sim_config_from_json",
-           "sim_differences", "Env", "State"]
+__all__ = ["TASKS", "env_class", "default_sim", "make", "AdroitHandEnv", "SimConfig", "sim_changes", "sim_config",
+           "sim_config_from_json", "sim_differences", "Env", "State"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -24,6 +26,10 @@ class HammerEnv(hand.AdroitHandEnv):
     # parse_task: visible_indices slice(-19, None)) leaves out the nail joint's position (26), as here.
     task_feature_indices = tuple(range(27, 46))
     keep_sensors = ("S_nail",)
+    # RESULTS.md, "Three Newton iterations" and "Newton 3 for hammer": hammer's Newton solves converge in 3 (the
+    # one-step parity figures and the released expert's MJX success unchanged), and on an H100 the 200-iteration
+    # IRL run's iteration takes 10 % less; door fails its parity test at 3, so the shared default stays 4.
+    sim_defaults = MappingProxyType({"solver_iterations": 3})
 
     def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:
         # Hammer head: collidable cylinder (r 2 cm, half length 4 cm) -> the box that circumscribes it. MJX has no

@@ -41,6 +41,7 @@ import contextlib
 import dataclasses
 import io
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any, Iterable, Mapping, Sequence
 
 import jax
@@ -91,7 +92,8 @@ def asset_dir() -> Path:
 class SimConfig:
     """Solver settings. Defaults come from ../shared/notes/mjx-adroit-findings.md and experiments/RESULTS.md."""
 
-    solver_iterations: int = 4  # findings: 4 Newton iterations suffice for all DAPG experts (shipped: 20)
+    # findings: 4 Newton iterations suffice for all DAPG experts (shipped: 20); hammer's default is 3 (HammerEnv)
+    solver_iterations: int = 4
     # RESULTS.md "Fewer line-search iterations" and "Line search 4": in MJX, 6 gives the results of 12 and 4 those
     # of 6 (the one-step parity tests unchanged; the released experts and our relocate and pen policies keep their
     # success; CPU MuJoCo's line search differs: there 8 broke the hammer expert). MJX runs every one of them under
@@ -152,15 +154,16 @@ def sim_changes(items: Sequence[str]) -> dict[str, Any]:
     return changes
 
 
-def sim_config(items: Sequence[str], base: SimConfig = SimConfig()) -> SimConfig:
+def sim_config(items: Sequence[str], base: SimConfig) -> SimConfig:
     """``base`` with the ``NAME=VALUE`` items of ``sim_changes`` set (``evaluate --sim``, ``transfer.py --sim``;
     run.py keeps the changes themselves in ``RunOptions.sim``)."""
     return dataclasses.replace(base, **sim_changes(items))
 
 
-def sim_config_from_json(data: Mapping[str, Any]) -> SimConfig:
+def sim_config_from_json(data: Mapping[str, Any], base: SimConfig) -> SimConfig:
     """The ``SimConfig`` a JSON object records (``dataclasses.asdict`` of one: a run's ``config.json`` "sim", an
-    export's ``spec.json`` "sim"); a field it lacks, added since it was written, takes its default.
+    export's ``spec.json`` "sim"); a field it lacks, added since it was written, takes ``base``'s (the task's
+    default, ``AdroitHandEnv.default_sim``).
 
     Raises:
       ValueError: for a field ``SimConfig`` does not have, or a value it refuses.
@@ -168,10 +171,10 @@ def sim_config_from_json(data: Mapping[str, Any]) -> SimConfig:
     fields = {f.name for f in dataclasses.fields(SimConfig)}
     if unknown := sorted(set(data) - fields):
         raise ValueError(f"unknown SimConfig field(s) {', '.join(unknown)}")
-    return dataclasses.replace(SimConfig(), **data)
+    return dataclasses.replace(base, **data)
 
 
-def sim_differences(sim: SimConfig, base: SimConfig = SimConfig()) -> tuple[tuple[str, Any], ...]:
+def sim_differences(sim: SimConfig, base: SimConfig) -> tuple[tuple[str, Any], ...]:
     """``(name, value)`` of each field of ``sim`` whose value differs from ``base``'s, in field order."""
     return tuple((f.name, getattr(sim, f.name)) for f in dataclasses.fields(SimConfig)
                  if getattr(sim, f.name) != getattr(base, f.name))
@@ -309,8 +312,18 @@ class AdroitHandEnv:
     observation_size: int
     task_feature_indices: tuple[int, ...]
     keep_sensors: tuple[str, ...] = ()
+    # SimConfig fields this task sets otherwise (``default_sim``): a setting that passes this task's fidelity checks
+    # and fails another's stays out of SimConfig's defaults. Empty: SimConfig's.
+    sim_defaults: Mapping[str, Any] = MappingProxyType({})
 
-    def __init__(self, sim: SimConfig = SimConfig()):
+    @classmethod
+    def default_sim(cls) -> SimConfig:
+        """``SimConfig()`` with the task's ``sim_defaults`` set: what ``make(task)`` simulates."""
+        return dataclasses.replace(SimConfig(), **cls.sim_defaults)
+
+    def __init__(self, sim: SimConfig | None = None):
+        """``sim``: the MJX settings; None: the task's (``default_sim``)."""
+        sim = self.default_sim() if sim is None else sim
         self.sim = sim
         self.mj_model = build_model(self.task, self._edit_spec, self._contact_pairs(sim), sim, self.keep_sensors)
         self.mjx_model = mjx.put_model(self.mj_model)
