@@ -167,9 +167,11 @@ def main() -> None:
         unknown = sorted(set(names) - set(VARIANTS))
         if unknown:
             parser.error(f"unknown --variant-names {unknown}; known: {', '.join(VARIANTS)}")
-        jobs += [Job(task, batch, name, dataclasses.replace(default_sim(task), **VARIANTS[name]))
+        # A variant that only restates a task's defaults (hammer's solver_iterations=3) would time its default again.
+        jobs += [Job(task, batch, name, sim)
                  for task in args.variant_tasks.split(",") for batch in (int(b) for b in args.variant_batches.split(","))
-                 for name in names]
+                 for name in names
+                 if (sim := dataclasses.replace(default_sim(task), **VARIANTS[name])) != default_sim(task)]
     # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers). A signal (the call's
     # time limit) still writes the rows timed so far, without waiting for the compilations in flight.
     with report_even_if_stopped(lambda: lines, args.out):

@@ -131,7 +131,8 @@ def evaluate_mjx(task: str, policy_path, episodes: int, seed: int = 0, sim=None,
                  action_noise_std: float | str = 0.0) -> dict:
     """Success rate and v0 return of the policy over ``episodes`` MJX episodes (one batch), with the mean action
     or with ``action_noise_std`` (see :func:`action_noise_scale`); ``sim``: the env's ``SimConfig`` (None:
-    :func:`mjx_sim_config`'s, the export's recorded one or the defaults), recorded in the result's ``sim``."""
+    :func:`mjx_sim_config`'s, the export's recorded one or the task's defaults), recorded in the result's
+    ``sim``."""
     import jax
     import jax.numpy as jnp
 

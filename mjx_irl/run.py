@@ -185,7 +185,7 @@ LEGACY_SIM = (("ls_iterations", 6), ("max_contact_points", 32), ("solver_iterati
 def sim_overrides(task: str, cone: str, recorded: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
     """``RunOptions.sim`` that rebuilds a recorded ``SimConfig`` (``config.json``'s "sim", as a dict) under today's
     defaults: its fields, the cone excepted (``--cone``), that differ from them, sorted by name. A field the record
-    lacks (added to SimConfig since) takes its default; one SimConfig lacks is a ValueError."""
+    lacks (added to SimConfig since) takes the task's default; one SimConfig lacks is a ValueError."""
     from mjx_irl.envs import sim_config_from_json, sim_differences
 
     today = sim_config_of(task, cone)
@@ -217,8 +217,8 @@ class RunConfig:
       train: the trainer's configuration.
       members: the members, in the order of the metrics rows and of the stacked state.
       chunk_size: members per compiled chunk (the checkpoint's state is a tuple of such chunks).
-      sim: the env's ``SimConfig`` with every default resolved (None for the test tasks), so that a resume
-        refuses a version whose MJX defaults have changed since the run started.
+      sim: the env's ``SimConfig`` with every default resolved (None for the test tasks): what the run simulated,
+        which a resume continues whatever today's defaults (``load_run_config``).
       package_version: mjx_irl's version.
     """
 
@@ -969,7 +969,7 @@ def load_run_config(run_dir: str | Path) -> tuple[RunOptions, dict[str, Any]]:
         # 2026-12-17; npg.cg_initial_guess and bc.exploration_std, 2026-12-18) take their defaults, which the
         # run had; nested configs are filled field by field.
         # A run resumes with the MJX settings it recorded, whatever today's defaults: options.sim is rebuilt from
-        # its "sim" (sim_overrides), a field added to SimConfig since taking its default. A run without one
+        # its "sim" (sim_overrides), a field added to SimConfig since taking the task's default. A run without one
         # (started before --sim existed) simulated LEGACY_SIM's settings, which from_json put in options.sim.
         trainer_defaults = runlog.config_to_json(train.TrainConfig())
         if saved.get("sim") is not None and options.task not in TEST_TASKS:

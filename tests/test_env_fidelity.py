@@ -20,7 +20,7 @@ from mjx_irl.envs.reference import evaluate_at_state, make_reference, set_state,
 NUM_RESET_STATES = 5
 NUM_RANDOM_STATES = 15  # 20 states per task in all
 # One env step (5 substeps) from identical states and actions: joint-position differences, ours vs the reference.
-# They come from float32 vs float64, 4/6 vs 20/50 Newton/line-search iterations, no noslip (MJX has none), and
+# They come from float32 vs float64, 3-4/4 vs 20/50 Newton/line-search iterations, no noslip (MJX has none), and
 # contact geometry: the table is a plane (a capsule driven deep into it touches at both ends, where the shipped box
 # reports one point), cylinders replaced by boxes, capsules and prisms. Most states agree closely; the worst are
 # states where random actions press several fingers into the table or into each other. Measured on CPU, 2026-12-13

@@ -187,6 +187,14 @@ def test_a_resume_simulates_what_its_run_recorded_whatever_the_defaults_are_now(
     assert run.resolve_options(restated, old_options, "cpu") == old_options
     with pytest.raises(cli.UsageError, match="started with other sim"):
         run.resolve_options(parser.parse_args(resume + ["--sim", "max_contact_points=16"]), old_options, "cpu")
+    # On resume, --sim may restate hammer's own default; on a hammer run recorded at 4 it is a change.
+    hammer = run.resolve_options(parser.parse_args(["--task", "hammer", "--method", "npg"]), None, "cpu")
+    assert hammer.sim == ()
+    hammer_restated = parser.parse_args(resume + ["--sim", "solver_iterations=3"])
+    assert run.resolve_options(hammer_restated, hammer, "cpu") == hammer
+    hammer_at_4 = dataclasses.replace(hammer, sim=(("solver_iterations", 4),))
+    with pytest.raises(cli.UsageError, match="started with other sim"):
+        run.resolve_options(hammer_restated, hammer_at_4, "cpu")
     # A field this version's SimConfig lacks is refused.
     with pytest.raises(cli.UsageError, match="not a run configuration of this version.*warp_drive"):
         resumed(lambda stored: stored["sim"].update(warp_drive=1))
