@@ -6,9 +6,10 @@
 The stages are the top-level functions ``train_step`` composes (``mjx_irl/train.py``): ``collect_stage``
 (MJX rollout), the reward stage (``irl_reward_stage``: learned reward and discriminator fit, for the IRL
 methods), ``advantage_stage`` (value predictions and GAE), ``value_stage`` (value fit) and ``policy_stage`` (NPG
-or DAPG step). Each is jitted alone on the inputs the previous stages produced, ``vmap``-ed over ``--members``
-(seeds) like a sweep; the whole ``train_step`` is timed too, so the sum of the stages can be compared with it
-(XLA may overlap or fuse across stages in the whole step). Times are medians of ``--repeats`` runs after a
+or DAPG step). Each is jitted alone on the inputs the previous stages produced, over ``--members`` (seeds) as the
+run's chunks are (``train.over_members``: ``vmap``-ed like a sweep, one member unbatched like a plain run), with
+the keys the whole step splits from the same states (``train.step_keys``); the whole ``train_step`` is timed
+too, so the sum of the stages can be compared with it (XLA may overlap or fuse across stages in the whole step). Times are medians of ``--repeats`` runs after a
 warm-up. The stages compile one after another, so the GPU never compiles two programs at once.
 Prints one Markdown table (appended to ``--out``).
 """
@@ -72,7 +73,9 @@ def main() -> None:
     expert = train.expert_transitions(jdemos) if config.is_irl else None
     members = args.members
     states = jax.jit(jax.vmap(init_fn))(jax.random.split(jax.random.PRNGKey(0), members))
-    keys = jax.random.split(jax.random.PRNGKey(1), members)
+    # The keys the whole train_step splits from the same states: each stage sees the episodes and draws that the
+    # whole step does, so the sum of the stages and the whole step time the same work.
+    keys = jax.vmap(lambda state: train.step_keys(state.key))(states)
 
     def reward_stage(state, trajectory, key):
         if config.is_irl:
@@ -80,18 +83,19 @@ def main() -> None:
         return train.engineered_reward_stage(state, trajectory, key)
 
     stages = [
-        ("collect_stage (MJX rollout)", lambda s, k: train.collect_stage(config, env, s.policy, k), ("state", "key")),
+        ("collect_stage (MJX rollout)", lambda s, k: train.collect_stage(config, env, s.policy, k),
+         ("state", "collect_key")),
         ("reward stage (learned reward, discriminator fit)" if config.is_irl else "reward stage (engineered)",
-         reward_stage, ("state", "trajectory", "key")),
+         reward_stage, ("state", "trajectory", "reward_key")),
         ("advantage_stage (values, GAE)", lambda s, t, r: train.advantage_stage(config, s.value, t, r),
          ("state", "trajectory", "rewards")),
         ("value_stage (value fit)", lambda s, t, targets, k: train.value_stage(config, s.value, t, targets, k),
-         ("state", "trajectory", "targets", "key")),
+         ("state", "trajectory", "targets", "value_key")),
         ("policy_stage (NPG/DAPG step)",
          lambda s, t, a: train.policy_stage(config, s.policy, t, a, jdemos, s.iteration),
          ("state", "trajectory", "advantages")),
     ]
-    values = {"state": states, "key": keys}
+    values = {"state": states, "collect_key": keys.collect, "reward_key": keys.reward, "value_key": keys.value}
     rows, whole = [], []
     env_steps = members * args.trajectories * env.episode_length
 
@@ -112,17 +116,19 @@ def main() -> None:
     # A signal (the call's time limit) still writes the stages timed so far.
     with report_even_if_stopped(table, args.out):
         for name, fn, inputs in stages:
-            compile_s, run_s, out = in_worker(timed, jax.vmap(fn), *(values[i] for i in inputs),
+            compile_s, run_s, out = in_worker(timed, train.over_members(fn, members), *(values[i] for i in inputs),
                                               repeats=args.repeats)
             rows.append((name, run_s, compile_s))
             print(f"{name}: {run_s:.3f} s (compile {compile_s:.0f} s)", flush=True)
             if name.startswith("collect"):
-                values["trajectory"] = jax.vmap(lambda batch: train.split_evaluation(config, batch)[0])(out)
+                values["trajectory"] = train.over_members(lambda batch: train.split_evaluation(config, batch)[0],
+                                                          members)(out)
             elif name.startswith("reward"):
                 values["rewards"] = out[1]
             elif name.startswith("advantage"):
                 values["advantages"], values["targets"] = out
-        compile_s, whole_s, _ = in_worker(timed, train.vmap_members(train_step), states, repeats=args.repeats)
+        compile_s, whole_s, _ = in_worker(timed, train.over_members(train_step, members, train.vmap_members), states,
+                                          repeats=args.repeats)
         whole.append((compile_s, whole_s))
     finish_report(table(), args.out)
 

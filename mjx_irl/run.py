@@ -667,27 +667,13 @@ class Trainer:
     member_keys: jax.Array
     member_hyperparams: IRLHyperparams
 
-    def _batched(self, fn: Callable, vmap: Callable[[Callable], Callable] = jax.vmap) -> Callable:
-        """``fn`` over a leading member axis: ``vmap(fn)``, or for chunks of one the unbatched ``fn`` between a
-        squeeze and an expand (XLA compiles a batch of one differently from the unbatched program, and the
-        NPG direction of a small batch is sensitive to rounding: a plain run then computes exactly what an
-        unbatched ``train.train`` would)."""
-        if self.config.chunk_size > 1:
-            return vmap(fn)
-
-        def one(*args):
-            outputs = fn(*jax.tree.map(lambda x: x[0], args))
-            return jax.tree.map(lambda x: jnp.expand_dims(x, 0), outputs)
-
-        return one
-
     def init_chunk(self, keys: jax.Array, hyperparams: IRLHyperparams) -> Any:
         """(keys (C, 2), hyperparams (C,)) -> stacked TrainState of C members."""
-        return self._batched(self.init_fn)(keys, hyperparams)
+        return train.over_members(self.init_fn, self.config.chunk_size)(keys, hyperparams)
 
     def step_chunk(self, states: Any) -> tuple[Any, dict[str, jax.Array]]:
         """Stacked TrainState -> (stacked TrainState, metrics {name: (C,)}); pure, not yet jitted."""
-        return self._batched(self.train_step, train.vmap_members)(states)
+        return train.over_members(self.train_step, self.config.chunk_size, train.vmap_members)(states)
 
     @property
     def num_members(self) -> int:

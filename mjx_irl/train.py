@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -266,6 +266,21 @@ def warm_start_stage(
     return clip_log_std(policy, config.policy.min_log_std), metrics
 
 
+class StepKeys(NamedTuple):
+    """The PRNG keys of one ``train_step``, split from ``TrainState.key`` (:func:`step_keys`)."""
+
+    next: jax.Array  # the next iteration's TrainState.key
+    collect: jax.Array  # collect_stage: the resets and the action noise
+    reward: jax.Array  # the reward stage (noise samples, discriminator minibatches)
+    value: jax.Array  # value_stage's minibatches
+
+
+def step_keys(state_key: jax.Array) -> StepKeys:
+    """``train_step``'s keys from ``TrainState.key`` (one ``random.split`` into 4, in ``StepKeys``' order: every
+    run since 2026-12-14 drew these, so the order stays)."""
+    return StepKeys(*jax.random.split(state_key, 4))
+
+
 def collect_stage(config: TrainConfig, env: Env, policy: PolicyParams, key: jax.Array,
                   env_sharding: jax.sharding.Sharding | None = None) -> Trajectory:
     """num_trajectories fresh episodes with sampled actions, then evaluation_episodes with mean actions, in one
@@ -346,6 +361,22 @@ def vmap_members(train_step: Callable[..., tuple[TrainState, dict[str, jax.Array
     sweep points, which share their iteration count): ``jax.vmap`` with the member axis named, so that the
     discriminator fit runs only on iterations where it is due (``cond_per_member``)."""
     return jax.vmap(functools.partial(train_step, member_axis=MEMBER_AXIS), axis_name=MEMBER_AXIS)
+
+
+def over_members(fn: Callable, members: int, vmap: Callable[[Callable], Callable] = jax.vmap) -> Callable:
+    """``fn`` over a leading member axis of size ``members``: ``vmap(fn)`` (``vmap_members`` for ``train_step``),
+    or for one member the unbatched ``fn`` between a squeeze and an expand. XLA compiles a batch of one differently
+    from the unbatched program, and the NPG direction of a small batch is sensitive to rounding: a plain run then
+    computes exactly what an unbatched ``train`` would. (On the CPU a vmapped collect_stage of one member also ran
+    29 % slower: RESULTS.md, "Newton 3 for hammer".)"""
+    if members > 1:
+        return vmap(fn)
+
+    def one(*args):
+        outputs = fn(*jax.tree.map(lambda x: x[0], args))
+        return jax.tree.map(lambda x: jnp.expand_dims(x, 0), outputs)
+
+    return one
 
 
 def discriminator_stage(
@@ -666,11 +697,11 @@ def make_train(
                           irl=irl, hyperparams=hyperparams)
 
     def train_step(state: TrainState, member_axis: str | None = None) -> tuple[TrainState, dict[str, jax.Array]]:
-        next_key, collect_key, reward_key, value_key = jax.random.split(state.key, 4)
-        trajectory, evaluation = split_evaluation(config, collect_stage(config, env, state.policy, collect_key,
+        keys = step_keys(state.key)
+        trajectory, evaluation = split_evaluation(config, collect_stage(config, env, state.policy, keys.collect,
                                                                         env_sharding))
         return learn_stage(config, reward_stage, demos, state, trajectory, evaluation,
-                           (reward_key, value_key, next_key), member_axis)
+                           (keys.reward, keys.value, keys.next), member_axis)
 
     return init_fn, train_step
 

@@ -9,7 +9,7 @@ from mjx_irl.envs.point_mass import PointMass
 from mjx_irl.rl.npg import DAPGConfig
 from mjx_irl.rl.policy import PolicyConfig, init_policy
 from mjx_irl.rl.rollout import rollout
-from mjx_irl.train import TrainConfig, make_train, return_correlation, train
+from mjx_irl.train import TrainConfig, make_train, return_correlation, step_keys, train
 
 ENV = PointMass()
 NUM_TRAJECTORIES = 32
@@ -126,8 +126,7 @@ def test_evaluation_episodes_report_the_mean_action_policy_and_change_no_update(
     for name in ("return_original", "success_rate", "value_loss", "policy_kl"):
         np.testing.assert_allclose(float(metrics[name]), float(plain_metrics[name]), rtol=1e-5, err_msg=name)
     # They are mean-action episodes of the policy that collected this iteration's rollout, from their own resets.
-    _, collect_key, _, _ = jax.random.split(state.key, 4)
-    reset_key, _ = jax.random.split(collect_key)
+    reset_key, _ = jax.random.split(step_keys(state.key).collect)
     eval_keys = jax.random.split(jax.random.fold_in(reset_key, 1), 16)
     reference = jax.jit(lambda p: rollout(ENV, p, eval_keys, jax.random.PRNGKey(0), deterministic=True))(state.policy)
     np.testing.assert_allclose(float(metrics["eval_return_original"]),
