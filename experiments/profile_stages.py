@@ -9,8 +9,9 @@ methods), ``advantage_stage`` (value predictions and GAE), ``value_stage`` (valu
 or DAPG step). Each is jitted alone on the inputs the previous stages produced, over ``--members`` (seeds) as the
 run's chunks are (``train.over_members``: ``vmap``-ed like a sweep, one member unbatched like a plain run), with
 the keys the whole step splits from the same states (``train.step_keys``); the whole ``train_step`` is timed
-too, so the sum of the stages can be compared with it (XLA may overlap or fuse across stages in the whole step). Times are medians of ``--repeats`` runs after a
-warm-up. The stages compile one after another, so the GPU never compiles two programs at once.
+too, so the sum of the stages can be compared with it (XLA may overlap or fuse across stages in the whole step).
+Times are medians of ``--repeats`` runs after a warm-up. The stages compile one after another, so the GPU never
+compiles two programs at once.
 Prints one Markdown table (appended to ``--out``).
 """
 
@@ -72,7 +73,7 @@ def main() -> None:
     jdemos = jax.tree.map(jnp.asarray, demos)
     expert = train.expert_transitions(jdemos) if config.is_irl else None
     members = args.members
-    states = jax.jit(jax.vmap(init_fn))(jax.random.split(jax.random.PRNGKey(0), members))
+    states = jax.jit(train.over_members(init_fn, members))(jax.random.split(jax.random.PRNGKey(0), members))
     # The keys the whole train_step splits from the same states: each stage sees the episodes and draws that the
     # whole step does, so the sum of the stages and the whole step time the same work.
     keys = jax.vmap(lambda state: train.step_keys(state.key))(states)

@@ -416,7 +416,8 @@ def main(argv: list[str] | None = None) -> int:
         result = evaluate_reference(args.task, args.policy, args.episodes, args.seed, action_noise_std=noise_std)
     actions = ("mean actions" if noise_std == 0.0 else "the policy's own action noise" if noise_std == POLICY_STD
                else f"action noise std {noise_std:g}")
-    settings = f", {sim_label(args.task, sim)}" if args.backend == "mjx" and sim_label(args.task, sim) else ""
+    label = sim_label(args.task, sim) if args.backend == "mjx" else ""
+    settings = f", {label}" if label else ""
     print(
         f"{result['task']} [{result['backend']}{settings}] {result['episodes']} episodes, {actions}: "
         f"success {result['success_rate']:.0%}, return {result['return_mean']:.1f} ± {result['return_std']:.1f}"

@@ -368,7 +368,7 @@ def over_members(fn: Callable, members: int, vmap: Callable[[Callable], Callable
     or for one member the unbatched ``fn`` between a squeeze and an expand. XLA compiles a batch of one differently
     from the unbatched program, and the NPG direction of a small batch is sensitive to rounding: a plain run then
     computes exactly what an unbatched ``train`` would. (On the CPU a vmapped collect_stage of one member also ran
-    29 % slower: RESULTS.md, "Newton 3 for hammer".)"""
+    29 % slower: RESULTS.md, "profile_stages.py times what a run runs".)"""
     if members > 1:
         return vmap(fn)
 
