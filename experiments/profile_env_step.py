@@ -40,7 +40,7 @@ import jax
 from bench_env import VARIANTS, Job, compile_job, time_job  # experiments/bench_env.py
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.envs import default_sim
-from report import finish_report, git_commit  # experiments/report.py
+from report import finish_report, git_commit, gpu_timing_lock  # experiments/report.py
 
 # Host-thread lines of Python itself say nothing about the program.
 SKIPPED_LINES = ("python",)
@@ -251,13 +251,16 @@ def main() -> None:
     sim = dataclasses.replace(default_sim(args.task), **VARIANTS[args.variant] if args.variant else {})
     with mjx_stage_scopes():  # named scopes only: the same operations as bench_env.py's program
         job = compile_job(Job(args.task, args.batch, args.variant or "default", sim), args.steps)
-    untraced = time_job(job, args.steps, args.repeats)  # warms up, then bench_env's figure for this program
     trace_dir = args.trace_dir or tempfile.mkdtemp(prefix="profile_env_step_")
-    start = time.perf_counter()
-    with jax.profiler.trace(trace_dir):
-        for r in range(args.repeats):
-            jax.block_until_ready(job.compiled(jax.random.PRNGKey(r + 1)))
-    traced = time.perf_counter() - start
+    # Under $BENCH_GPU_LOCK, as bench_env's timings: a profile started beside benchmarks once timed (and slowed)
+    # theirs (2026-12-25, RESULTS.md "The 200-iteration hammer IRL run whole").
+    with gpu_timing_lock():
+        untraced = time_job(job, args.steps, args.repeats)  # warms up, then bench_env's figure for this program
+        start = time.perf_counter()
+        with jax.profiler.trace(trace_dir):
+            for r in range(args.repeats):
+                jax.block_until_ready(job.compiled(jax.random.PRNGKey(r + 1)))
+        traced = time.perf_counter() - start
     env_steps = args.steps * args.repeats
     path = sorted(glob.glob(os.path.join(trace_dir, "**", "*.xplane.pb"), recursive=True))[-1]
 
@@ -266,8 +269,9 @@ def main() -> None:
              f"{jax.devices()[0].device_kind}, {datetime.date.today()}, commit {git_commit()}"
              + (f", XLA_FLAGS={flags}" if flags else ""), "",
              f"Wall time per env step: {args.batch / untraced['steps_per_s'] * 1e3:.2f} ms untraced (median of "
-             f"{args.repeats} runs of {args.steps} steps, as bench_env.py: {untraced['steps_per_s']:,.0f} env steps/s), "
-             f"{traced / env_steps * 1e3:.2f} ms under the profiler. Compile {job.compile_s:.0f} s. Trace: {path}", ""]
+             f"{args.repeats} runs of {args.steps} steps, as bench_env.py: {untraced['steps_per_s']:,.0f} env "
+             f"steps/s), {traced / env_steps * 1e3:.2f} ms under the profiler. Compile {job.compile_s:.0f} s. "
+             f"Trace: {path}", ""]
     data = jax.profiler.ProfileData.from_file(path)  # read once for both tables
     lines += summarise_trace(data, env_steps, args.top)
     lines += ["", "Kernel time per MJX stage (the two innermost stage scopes of each kernel's instruction):", ""]

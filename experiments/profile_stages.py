@@ -30,7 +30,8 @@ from mjx_irl import train
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import make
-from report import finish_report, git_commit, in_worker, report_even_if_stopped  # experiments/report.py
+from report import (finish_report, git_commit, gpu_timing_lock, in_worker,  # experiments/report.py
+                    report_even_if_stopped)
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demos"
 
@@ -40,12 +41,13 @@ def timed(fn, *args, repeats: int) -> tuple[float, float, object]:
     start = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
     compile_s = time.perf_counter() - start
-    out = jax.block_until_ready(compiled(*args))  # warm-up
-    runs = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        runs.append(time.perf_counter() - start)
+    with gpu_timing_lock():  # $BENCH_GPU_LOCK: benchmarks started beside this one time one at a time
+        out = jax.block_until_ready(compiled(*args))  # warm-up
+        runs = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            jax.block_until_ready(compiled(*args))
+            runs.append(time.perf_counter() - start)
     return compile_s, statistics.median(runs), out
 
 

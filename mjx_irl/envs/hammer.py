@@ -28,7 +28,9 @@ class HammerEnv(hand.AdroitHandEnv):
     keep_sensors = ("S_nail",)
     # RESULTS.md, "Three Newton iterations" and "Newton 3 for hammer": hammer's Newton solves converge in 3 (the
     # one-step parity figures and the released expert's MJX success unchanged), and on an H100 the 200-iteration
-    # IRL run's iteration takes 10 % less; door fails its parity test at 3, so the shared default stays 4.
+    # IRL run's iteration takes 10 % less; door fails its parity test at 3, so the shared default stays 4. Not 2:
+    # 18 % faster still (RESULTS.md, "The 200-iteration hammer IRL run whole"), but the released expert's MJX
+    # success falls to 77-90 % while the parity states pass, so they miss what 2 leaves unconverged.
     sim_defaults = MappingProxyType({"solver_iterations": 3})
 
     def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:
