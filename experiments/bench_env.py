@@ -2,11 +2,15 @@
 
     python experiments/bench_env.py [--tasks hammer,door,pen,relocate] [--batches 1024,4096,16384]
         [--steps 50] [--variants [--variant-tasks hammer] [--variant-batches 1600,8192] [--variant-names A,B]]
-        [--reference] [--out results.md]
+        [--policy NPZ] [--reference] [--out results.md]
 
 Each measurement jit-compiles a ``lax.scan`` of ``--steps`` env steps of ``vmap(step)`` under uniform random actions
 in [-1, 1] (drawn inside the compiled function), runs it once to warm up, then times ``--repeats`` runs and reports
-the median (env steps/s = batch * steps / seconds; one env step = 5 physics substeps). ``--variants`` also times
+the median (env steps/s = batch * steps / seconds; one env step = 5 physics substeps). ``--policy`` acts with a
+policy's mean actions instead (one task only): a policy that solves the task reaches the grasps and strikes that
+random actions never do, and MJX's Newton loop stops once every env of the batch has converged, so those states
+may cost more solver iterations (the IRL run's rollout costs more a step than this bench's random steps: RESULTS.md,
+"The 200-iteration hammer IRL run whole"). ``--variants`` also times
 ``--variant-tasks`` at ``--variant-batches`` under alternative settings (each setting's gain goes into RESULTS.md).
 All programs are compiled first, a few at a time (``--compile-workers``), then timed one at a time.
 ``--reference`` times the Gymnasium-Robotics env on one CPU core.
@@ -29,6 +33,7 @@ import numpy as np
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.envs import SimConfig, default_sim, make
 from mjx_irl.envs.hand import mjx
+from mjx_irl.rl.policy import PolicyParams, load_policy_npz, mean_action
 from report import (finish_report, git_commit, gpu_timing_lock, in_worker,  # experiments/report.py
                     report_even_if_stopped)
 
@@ -66,6 +71,7 @@ class Job:
     batch: int
     setting: str
     sim: SimConfig
+    policy: PolicyParams | None = None  # act with its mean actions; None: uniform random actions
     env: object = None
     compiled: object = None
     compile_s: float = 0.0
@@ -80,7 +86,10 @@ def compile_job(job: Job, steps: int) -> Job:
         states = jax.vmap(env.reset)(jax.random.split(key, batch))
 
         def body(states, k):
-            actions = jax.random.uniform(k, (batch, env.action_size), jnp.float32, -1.0, 1.0)
+            if job.policy is None:
+                actions = jax.random.uniform(k, (batch, env.action_size), jnp.float32, -1.0, 1.0)
+            else:
+                actions = mean_action(job.policy, states.obs)
             states = jax.vmap(env.step)(states, actions)
             return states, states.reward.mean()
 
@@ -120,6 +129,26 @@ def time_job(job: Job, steps: int, repeats: int) -> dict:
     }
 
 
+def load_policy(parser: argparse.ArgumentParser, path: str, task: str) -> PolicyParams:
+    """The policy of ``--policy``, or the parser's one-line error if it cannot act in ``task``."""
+    try:
+        policy = load_policy_npz(path)
+    except (OSError, ValueError, KeyError) as error:
+        parser.error(f"--policy {path}: {error}")
+    env = make(task)
+    obs_size, act_size = env.observation_size, env.action_size
+    shapes = (policy.transform.in_shift.shape[-1], policy.transform.out_shift.shape[-1])
+    if shapes != (obs_size, act_size):
+        parser.error(f"--policy {path} maps {shapes[0]} observations to {shapes[1]} actions; {task} has "
+                     f"{obs_size} and {act_size}")
+    return policy
+
+
+def policy_setting(setting: str, policy_path: str) -> str:
+    """A table's setting cell for ``setting`` under ``--policy policy_path``."""
+    return f"{setting}, mean actions of {os.path.basename(policy_path)}"
+
+
 def time_reference(task: str, steps: int = 2000) -> float:
     from mjx_irl.envs.reference import make_reference
 
@@ -148,10 +177,18 @@ def main() -> None:
     parser.add_argument("--compile-workers", type=int, default=2,
                         help="programs compiled at once (default: 2; on one GPU, 4 compiled none of 8 programs in "
                              "330 s, 2026-12-24, RESULTS.md)")
+    parser.add_argument("--policy", help="act with this policy's mean actions (npz, DAPG layout; one task only) "
+                                         "instead of uniform random ones")
     parser.add_argument("--reference", action="store_true", help="time the reference CPU env on one core")
     parser.add_argument("--out", help="append the Markdown table to this file")
     args = parser.parse_args()
     avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
+    policy = None
+    if args.policy:
+        tasks = set(args.tasks.split(",")) | (set(args.variant_tasks.split(",")) if args.variants else set())
+        if len(tasks) != 1:
+            parser.error(f"--policy acts in one task; --tasks and --variant-tasks name {', '.join(sorted(tasks))}")
+        policy = load_policy(parser, args.policy, tasks.pop())
 
     device = jax.devices()[0].device_kind
     flags = os.environ.get("XLA_FLAGS", "")
@@ -172,6 +209,9 @@ def main() -> None:
                  for task in args.variant_tasks.split(",") for batch in (int(b) for b in args.variant_batches.split(","))
                  for name in names
                  if (sim := dataclasses.replace(default_sim(task), **VARIANTS[name])) != default_sim(task)]
+    if policy is not None:
+        jobs = [dataclasses.replace(job, setting=policy_setting(job.setting, args.policy), policy=policy)
+                for job in jobs]
     # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers). A signal (the call's
     # time limit) still writes the rows timed so far, without waiting for the compilations in flight.
     with report_even_if_stopped(lambda: lines, args.out):

@@ -1,7 +1,7 @@
 """What an env step at a small batch is made of: a profiler trace of ``bench_env``'s program, summarised.
 
     python experiments/profile_env_step.py [--task hammer] [--batch 200] [--steps 20] [--repeats 3]
-        [--variant NAME] [--trace-dir DIR] [--out results.md]
+        [--variant NAME] [--policy NPZ] [--trace-dir DIR] [--out results.md]
 
 ``bench_env.py`` found (RESULTS.md, "Small batches") that an env step costs about 10 ms plus 10 µs per env on an
 H100, so at the IRL run's 200 envs the fixed part is 82 % of the step. This traces ``--repeats`` runs of the same
@@ -37,7 +37,7 @@ import time
 
 import jax
 
-from bench_env import VARIANTS, Job, compile_job, time_job  # experiments/bench_env.py
+from bench_env import VARIANTS, Job, compile_job, load_policy, policy_setting, time_job  # experiments/bench_env.py
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.envs import default_sim
 from report import finish_report, git_commit, gpu_timing_lock  # experiments/report.py
@@ -237,6 +237,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20, help="env steps per traced run (default: 20)")
     parser.add_argument("--repeats", type=int, default=3, help="traced runs (default: 3)")
     parser.add_argument("--variant", help=f"a setting of bench_env.VARIANTS: {', '.join(VARIANTS)}")
+    parser.add_argument("--policy", help="act with this policy's mean actions (npz, DAPG layout), as bench_env.py's "
+                                         "--policy, instead of uniform random ones")
     parser.add_argument("--top", type=int, default=6, help="event names listed per trace line (default: 6)")
     parser.add_argument("--trace-dir", help="keep the trace here (default: a temporary directory)")
     parser.add_argument("--out", help="append the Markdown report to this file")
@@ -249,8 +251,11 @@ def main() -> None:
     jax.config.update("jax_enable_compilation_cache", False)
 
     sim = dataclasses.replace(default_sim(args.task), **VARIANTS[args.variant] if args.variant else {})
+    policy = load_policy(parser, args.policy, args.task) if args.policy else None
+    setting = args.variant or "default"
+    setting = policy_setting(setting, args.policy) if policy is not None else setting
     with mjx_stage_scopes():  # named scopes only: the same operations as bench_env.py's program
-        job = compile_job(Job(args.task, args.batch, args.variant or "default", sim), args.steps)
+        job = compile_job(Job(args.task, args.batch, setting, sim, policy), args.steps)
     trace_dir = args.trace_dir or tempfile.mkdtemp(prefix="profile_env_step_")
     # Under $BENCH_GPU_LOCK, as bench_env's timings: a profile started beside benchmarks once timed (and slowed)
     # theirs (2026-12-25, RESULTS.md "The 200-iteration hammer IRL run whole").
