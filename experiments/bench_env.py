@@ -25,6 +25,7 @@ import datetime
 import os
 import statistics
 import time
+import zipfile
 
 import jax
 import jax.numpy as jnp
@@ -133,7 +134,7 @@ def load_policy(parser: argparse.ArgumentParser, path: str, task: str) -> Policy
     """The policy of ``--policy``, or the parser's one-line error if it cannot act in ``task``."""
     try:
         policy = load_policy_npz(path)
-    except (OSError, ValueError, KeyError) as error:
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as error:
         parser.error(f"--policy {path}: {error}")
     env = make(task)
     obs_size, act_size = env.observation_size, env.action_size
@@ -146,7 +147,7 @@ def load_policy(parser: argparse.ArgumentParser, path: str, task: str) -> Policy
 
 def policy_setting(setting: str, policy_path: str) -> str:
     """A table's setting cell for ``setting`` under ``--policy policy_path``."""
-    return f"{setting}, mean actions of {os.path.basename(policy_path)}"
+    return f"{setting}, mean actions of {policy_path}"
 
 
 def time_reference(task: str, steps: int = 2000) -> float:
@@ -183,12 +184,6 @@ def main() -> None:
     parser.add_argument("--out", help="append the Markdown table to this file")
     args = parser.parse_args()
     avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
-    policy = None
-    if args.policy:
-        tasks = set(args.tasks.split(",")) | (set(args.variant_tasks.split(",")) if args.variants else set())
-        if len(tasks) != 1:
-            parser.error(f"--policy acts in one task; --tasks and --variant-tasks name {', '.join(sorted(tasks))}")
-        policy = load_policy(parser, args.policy, tasks.pop())
 
     device = jax.devices()[0].device_kind
     flags = os.environ.get("XLA_FLAGS", "")
@@ -209,7 +204,11 @@ def main() -> None:
                  for task in args.variant_tasks.split(",") for batch in (int(b) for b in args.variant_batches.split(","))
                  for name in names
                  if (sim := dataclasses.replace(default_sim(task), **VARIANTS[name])) != default_sim(task)]
-    if policy is not None:
+    if args.policy:
+        tasks = sorted({job.task for job in jobs})
+        if len(tasks) != 1:
+            parser.error(f"--policy acts in one task; the programs asked for are of {', '.join(tasks) or 'none'}")
+        policy = load_policy(parser, args.policy, tasks[0])
         jobs = [dataclasses.replace(job, setting=policy_setting(job.setting, args.policy), policy=policy)
                 for job in jobs]
     # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers). A signal (the call's
@@ -231,7 +230,7 @@ def main() -> None:
                 print(lines[-1], flush=True)
                 job.compiled = None  # free the executable before the next one runs
         if args.reference:
-            lines += ["", "| task | reference CPU env steps/s (1 core) |", "|---|---|"]
+            lines += ["", "| task | reference CPU env steps/s (1 core, random actions) |", "|---|---|"]
             for task in args.tasks.split(","):
                 lines.append(f"| {task} | {time_reference(task):,.0f} |")
                 print(lines[-1], flush=True)

@@ -85,7 +85,9 @@ def in_worker(fn: Callable[..., T], *args, **kwargs) -> T:
 def gpu_timing_lock():
     """Hold the file lock named by ``$BENCH_GPU_LOCK`` (if set) while timing.
 
-    Benchmarks started side by side then compile together but time one at a time, so no timing shares the GPU.
+    Benchmarks started side by side then compile together but time one at a time, so no two timings share the GPU.
+    A timing can still overlap another process's compilation, whose autotuning runs kernels on the GPU (2026-12-25,
+    RESULTS.md "The 200-iteration hammer IRL run whole"); a single process compiles all its programs before it times.
     """
     path = os.environ.get("BENCH_GPU_LOCK")
     if not path:

@@ -29,8 +29,8 @@ class HammerEnv(hand.AdroitHandEnv):
     # RESULTS.md, "Three Newton iterations" and "Newton 3 for hammer": hammer's Newton solves converge in 3 (the
     # one-step parity figures and the released expert's MJX success unchanged), and on an H100 the 200-iteration
     # IRL run's iteration takes 10 % less; door fails its parity test at 3, so the shared default stays 4. Not 2:
-    # 18 % faster still (RESULTS.md, "The 200-iteration hammer IRL run whole"), but the released expert's MJX
-    # success falls to 77-90 % while the parity states pass, so they miss what 2 leaves unconverged.
+    # 17-18 % more env steps/s at 16384-32768 envs (RESULTS.md, "The 200-iteration hammer IRL run whole"), but the
+    # released expert's MJX success falls to 77 % in 100 episodes while the one-step parity states still pass.
     sim_defaults = MappingProxyType({"solver_iterations": 3})
 
     def _edit_spec(self, spec: mujoco.MjSpec, ref: mujoco.MjModel) -> None:
