@@ -34,7 +34,8 @@ import numpy as np
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.envs import SimConfig, default_sim, make
 from mjx_irl.envs.hand import mjx
-from mjx_irl.rl.policy import PolicyParams, load_policy_npz, mean_action
+from mjx_irl.demos import TASK_SIZES
+from mjx_irl.rl.policy import PolicyParams, load_policy_npz, mean_action, policy_sizes
 from report import (finish_report, git_commit, gpu_timing_lock, in_worker,  # experiments/report.py
                     report_even_if_stopped)
 
@@ -136,12 +137,10 @@ def load_policy(parser: argparse.ArgumentParser, path: str, task: str) -> Policy
         policy = load_policy_npz(path)
     except (OSError, ValueError, KeyError, zipfile.BadZipFile) as error:
         parser.error(f"--policy {path}: {error}")
-    env = make(task)
-    obs_size, act_size = env.observation_size, env.action_size
-    shapes = (policy.transform.in_shift.shape[-1], policy.transform.out_shift.shape[-1])
-    if shapes != (obs_size, act_size):
-        parser.error(f"--policy {path} maps {shapes[0]} observations to {shapes[1]} actions; {task} has "
-                     f"{obs_size} and {act_size}")
+    sizes, task_sizes = policy_sizes(policy), TASK_SIZES[task]  # the sizes without building the env
+    if sizes != task_sizes:
+        parser.error(f"--policy {path} maps {sizes[0]} observations to {sizes[1]} actions; {task} has "
+                     f"{task_sizes[0]} and {task_sizes[1]}")
     return policy
 
 

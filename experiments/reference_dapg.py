@@ -56,7 +56,7 @@ from mjx_irl import cli, export, runlog, train
 from mjx_irl import run as run_cli
 from mjx_irl.cli import UsageError
 from mjx_irl.demos import DemoError
-from mjx_irl.rl.policy import load_policy_npz, log_prob, mean_action, save_policy_npz, with_log_std
+from mjx_irl.rl.policy import load_policy_npz, log_prob, mean_action, policy_sizes, save_policy_npz, with_log_std
 from mjx_irl.rl.rollout import Trajectory
 from planner_fidelity import MODELS, model_factory  # experiments/planner_fidelity.py
 from report import git_commit  # experiments/report.py
@@ -244,10 +244,9 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, KeyError, OSError) as error:
             raise UsageError(f"--init-policy {args.init_policy}: not a policy npz ({error})") from None
         sizes = run_cli.task_sizes(options.task)
-        if initial_policy is not None and (initial_policy.transform.in_shift.shape[0],
-                                           initial_policy.transform.out_shift.shape[0]) != sizes:
-            raise UsageError(f"--init-policy {args.init_policy}: maps {initial_policy.transform.in_shift.shape[0]} "
-                             f"observations to {initial_policy.transform.out_shift.shape[0]} actions; {options.task} "
+        if initial_policy is not None and policy_sizes(initial_policy) != sizes:
+            raise UsageError(f"--init-policy {args.init_policy}: maps {policy_sizes(initial_policy)[0]} "
+                             f"observations to {policy_sizes(initial_policy)[1]} actions; {options.task} "
                              f"has {sizes[0]} and {sizes[1]}")
         out = args.out or Path("runs") / f"{options.task}-reference-{options.method}-{time.strftime('%Y%m%d-%H%M%S')}"
         run_dir = runlog.prepare_run_dir(out, overwrite=args.overwrite, resumable=False)

@@ -828,7 +828,7 @@ def _generate_command(args: argparse.Namespace) -> DemoSet:
         raise DemoError(f"{args.policy}: not a DAPG-layout policy npz ({type(error).__name__}: "
                         f"{_one_line(error)})") from None
     obs_dim, act_dim = TASK_SIZES[args.task]
-    policy_sizes = (params.transform.in_shift.shape[0], params.transform.out_shift.shape[0])
+    policy_sizes = policy.policy_sizes(params)
     if policy_sizes != (obs_dim, act_dim):
         raise DemoError(f"{args.policy}: policy sizes {policy_sizes} do not match task {args.task!r} {(obs_dim, act_dim)}")
     env = _make_env(args.task)

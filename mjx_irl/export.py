@@ -50,7 +50,7 @@ import numpy as np
 import mjx_irl
 from mjx_irl import cli
 from mjx_irl.cli import UsageError
-from mjx_irl.rl.policy import PolicyParams, save_policy_npz
+from mjx_irl.rl.policy import PolicyParams, policy_sizes, save_policy_npz
 
 FORMAT = "mjx_irl-export"
 FORMAT_VERSION = 1
@@ -167,7 +167,7 @@ def write_export(
     directory = Path(directory).expanduser().absolute()
     if directory.exists() and not overwrite:
         raise ExportError(f"{directory} exists; pass --overwrite to replace it")
-    sizes = (int(policy.transform.in_shift.shape[0]), int(policy.transform.out_shift.shape[0]))
+    sizes = policy_sizes(policy)
     if fixed_reward is not None and max(fixed_reward.spec.reward_feature_indices) >= sizes[0]:
         raise ExportError(f"the reward's feature indices exceed the policy's {sizes[0]} observation dims")
     directory.parent.mkdir(parents=True, exist_ok=True)
@@ -314,7 +314,7 @@ def load_export(directory: str | os.PathLike):
         policy = policy_from_numpy(arrays)
     except (KeyError, ValueError) as error:
         raise ExportError(f"{directory / POLICY_FILE} is not a DAPG-layout policy ({error})") from None
-    sizes = (int(policy.transform.in_shift.shape[0]), int(policy.transform.out_shift.shape[0]))
+    sizes = policy_sizes(policy)
     if sizes != (spec["observation_size"], spec["action_size"]):
         raise ExportError(f"{directory / POLICY_FILE} has sizes {sizes}, the spec says "
                           f"{(spec['observation_size'], spec['action_size'])}")

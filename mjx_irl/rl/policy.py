@@ -96,6 +96,11 @@ def init_policy(config: PolicyConfig, key: jax.Array, observation_size: int, act
     return PolicyParams(trainable={"network": network, "log_std": log_std}, transform=transform)
 
 
+def policy_sizes(params: PolicyParams) -> tuple[int, int]:
+    """(observation size, action size) the policy maps between, read from its input and output transforms."""
+    return int(params.transform.in_shift.shape[0]), int(params.transform.out_shift.shape[0])
+
+
 def mean_action(params: PolicyParams, obs: jax.Array) -> jax.Array:
     """obs (..., obs_dim) -> mu(obs) (..., act_dim) float32."""
     t = params.transform
