@@ -107,6 +107,37 @@ def avoid_cpu_cholesky_deadlock(environ: dict[str, str] | None = None, gpu_plugi
     return note
 
 
+# XLA's GPU kernels may add in another order on every run (atomic scatter-adds and reductions), so two GPU runs of
+# one command drift apart from their first iteration; under this flag the same 3 hammer iterations came out byte for
+# byte twice, and without it 25 of 35 metrics differed at iteration 0 (one H100, 2026-12-25; experiments/RESULTS.md,
+# "Hammer's Table I on MJX to 100 iterations"). The CPU backend repeats without it.
+DETERMINISTIC_GPU_FLAG = "--xla_gpu_deterministic_ops"
+
+
+def request_deterministic_gpu_ops(environ: dict[str, str] | None = None) -> str | None:
+    """Before JAX starts its backend: add ``--xla_gpu_deterministic_ops=true`` to ``XLA_FLAGS``.
+
+    XLA reads ``XLA_FLAGS`` once, when the backend starts; called later it changes nothing in this process (only
+    in its children). Returns the ``XLA_FLAGS`` it wrote into ``environ`` (default ``os.environ``), or None when
+    the flag was already set to true there.
+
+    Raises:
+      UsageError: ``XLA_FLAGS`` sets the flag to another value.
+    """
+    import os
+
+    environ = os.environ if environ is None else environ
+    flags = environ.get("XLA_FLAGS", "")
+    values = re.findall(re.escape(DETERMINISTIC_GPU_FLAG) + r"(?:=(\S*))?(?:\s|$)", flags)
+    if values:
+        if any(value.lower() not in ("", "true", "1") for value in values):
+            raise UsageError(f"--deterministic: XLA_FLAGS already sets {DETERMINISTIC_GPU_FLAG} to something other "
+                             f"than true ({flags!r})")
+        return None
+    environ["XLA_FLAGS"] = f"{flags} {DETERMINISTIC_GPU_FLAG}=true".strip()
+    return environ["XLA_FLAGS"]
+
+
 class UsageError(argparse.ArgumentTypeError):
     """The user asked for something that cannot be done; reported as one line, exit status 2.
 

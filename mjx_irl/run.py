@@ -133,6 +133,8 @@ class RunOptions:
         (``IRLConfig.mask_shaping``), None for its default.
       discriminator_loss_threshold: a fit stops at the first minibatch whose loss is below it
         (``IRLConfig.loss_threshold``), None for its default.
+      deterministic: XLA's deterministic GPU kernels (``cli.request_deterministic_gpu_ops``), so that the same
+        command repeats bit for bit on a GPU too.
     """
 
     task: str
@@ -162,6 +164,7 @@ class RunOptions:
     discriminator_loss_threshold: float | None = None  # runs before 2026-12-21's twentieth session: the default
     mask_shaping: bool | None = None  # runs before it masked h: from_json reads a missing entry as True
     sim: tuple[tuple[str, Any], ...] = ()  # runs before 2026-12-24's thirtieth session: from_json, LEGACY_SIM
+    deterministic: bool = False  # runs before 2026-12-25's thirty-sixth session have no entry: they were not
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunOptions:
@@ -355,6 +358,12 @@ def build_parser() -> argparse.ArgumentParser:
              "Default: none, the task's values (SimConfig's in mjx_irl/envs/hand.py, each with its source in "
              "experiments/RESULTS.md, hammer's 3 Newton iterations in mjx_irl/envs/hammer.py); the friction cone "
              "is --cone. --resume continues with the settings the run recorded")
+    add("--deterministic", action="store_true", default=None,
+        help="GPU: XLA's deterministic kernels (XLA_FLAGS=--xla_gpu_deterministic_ops=true), so that the same "
+             "command repeats its metrics bit for bit on the same GPU and software. Without it two GPU runs differ "
+             "from the first iteration on; with it 3 hammer iterations repeated byte for byte (one H100, "
+             "2026-12-25: experiments/RESULTS.md, \"Hammer's Table I on MJX to 100 iterations\"). Its cost in "
+             "speed is not measured yet. The CPU repeats either way. --resume keeps the run's setting. Default: off")
     add("--demo-weight", type=cli.validate_demo_weight, metavar="LAMBDA0",
         help=f"dapg: weight of the demonstrations in the policy gradient at iteration 0, lambda0 (>= 0). Default "
              f"{DAPGConfig.lambda0} (DAPG paper; the IRL authors' code and hand_dapg dapg.txt: 0.01)")
@@ -533,6 +542,7 @@ def resolve_options(args: argparse.Namespace, saved: RunOptions | None, backend:
         npg_step_size=flags.get("npg_step_size"),
         discriminator_loss_threshold=flags.get("discriminator_loss_threshold"),
         mask_shaping=flags.get("mask_shaping"),
+        deterministic=flags.get("deterministic", False),
     )
 
 
@@ -1016,6 +1026,10 @@ def prepare(args: argparse.Namespace) -> Prepared:
     started = time.perf_counter()
     saved_run = _saved_run(args)
     saved_options, saved_json = saved_run if saved_run is not None else (None, None)
+    if args.deterministic or (saved_options is not None and saved_options.deterministic):
+        xla_flags = cli.request_deterministic_gpu_ops()  # before jax.default_backend() starts the backend
+        if xla_flags is not None:
+            print(f"--deterministic: XLA_FLAGS={xla_flags}", flush=True)
     cli.avoid_cpu_cholesky_deadlock()  # before jax.default_backend() starts the backend
     backend = jax.default_backend()
     options = resolve_options(args, saved_options, backend)

@@ -344,6 +344,23 @@ def test_avoid_cpu_cholesky_deadlock_sets_one_thread_for_cpu_runs_on_old_jaxlib_
     assert applied == (installed < cli.CPU_DEADLOCK_FIXED_JAXLIB)
 
 
+def test_request_deterministic_gpu_ops_adds_xla_flag_once_and_refuses_a_contradiction():
+    env = {}
+    assert cli.request_deterministic_gpu_ops(env) == "--xla_gpu_deterministic_ops=true" == env["XLA_FLAGS"]
+    env = {"XLA_FLAGS": "--xla_gpu_autotune_level=0"}  # the user's other flags stay, in front
+    assert cli.request_deterministic_gpu_ops(env) == "--xla_gpu_autotune_level=0 --xla_gpu_deterministic_ops=true"
+    for already in ("--xla_gpu_deterministic_ops=true", "--xla_gpu_deterministic_ops",
+                    "--a=1 --xla_gpu_deterministic_ops=1"):
+        env = {"XLA_FLAGS": already}
+        assert cli.request_deterministic_gpu_ops(env) is None and env["XLA_FLAGS"] == already
+    env = {"XLA_FLAGS": "--xla_gpu_deterministic_ops_x=1"}  # another flag with the same prefix is not it
+    assert cli.request_deterministic_gpu_ops(env).endswith(" --xla_gpu_deterministic_ops=true")
+    env = {"XLA_FLAGS": "--xla_gpu_deterministic_ops=false --b=2"}
+    with pytest.raises(cli.UsageError, match="already sets --xla_gpu_deterministic_ops to something other than true"):
+        cli.request_deterministic_gpu_ops(env)
+    assert env["XLA_FLAGS"] == "--xla_gpu_deterministic_ops=false --b=2"
+
+
 # The reproduction of experiments/RESULTS.md ("batched Cholesky deadlock"): 4 independent batched Cholesky
 # factorizations of f32[200, 30, 30] in one program, 300 times; on 2 cores with jaxlib 0.10.2's two-thread CPU
 # pool it hangs within 30 s. A watchdog thread turns a hang into exit status 3.

@@ -94,7 +94,7 @@ def test_help_documents_every_flag_with_its_default_and_source(capsys, monkeypat
                  "--num-envs", "--demos", "--out", "--resume", "--overwrite", "--checkpoint-every",
                  "--fixed-reward", "--sweep", "--preset", "--sweep-chunk", "--demo-weight", "--demo-weight-decay",
                  "--bc-epochs", "--exploration-std", "--min-log-std", "--cg-start", "--cg-iterations",
-                 "--npg-step-size", "--discriminator-loss-threshold", "--mask-shaping"):
+                 "--npg-step-size", "--discriminator-loss-threshold", "--mask-shaping", "--deterministic"):
         assert flag in text, flag
     # the defaults, with where they come from
     for fragment in ("Default 0.0 (authors' code, IRL.yaml normalization_lr)", "Default 0.2 (Orbik et al.",
@@ -290,6 +290,45 @@ def test_mask_shaping_reaches_the_discriminator_and_old_irl_configs_read_as_mask
     stored = runlog.config_to_json(dapg)
     del stored["mask_shaping"]
     assert run.RunOptions.from_json(stored) == dapg
+
+
+def test_deterministic_is_recorded_kept_on_resume_and_set_before_the_backend_starts(tmp_path, monkeypatch, capsys):
+    parser = run.build_parser()
+    argv = ["--task", "hammer", "--method", "dapg"]
+    default = run.resolve_options(parser.parse_args(argv), None, "cpu")
+    given = run.resolve_options(parser.parse_args(argv + ["--deterministic"]), None, "cpu")
+    assert default.deterministic is False and given.deterministic is True
+    stored = runlog.config_to_json(default)
+    del stored["deterministic"]  # a config.json written before the flag existed
+    assert run.RunOptions.from_json(stored) == default
+    resume = ["--resume", "--out", str(tmp_path)]
+    assert run.resolve_options(parser.parse_args(resume), given, "cpu") == given
+    assert run.resolve_options(parser.parse_args(resume + ["--deterministic"]), given, "cpu") == given
+    with pytest.raises(cli.UsageError, match="started with other deterministic"):
+        run.resolve_options(parser.parse_args(resume + ["--deterministic"]), default, "cpu")
+
+    # prepare() writes XLA_FLAGS before it asks JAX for the backend (XLA reads them when the backend starts), from
+    # the flag or, on resume, from the run's record.
+    class BackendAsked(Exception):
+        pass
+
+    flags_when_asked = []
+
+    def default_backend():
+        flags_when_asked.append(os.environ.get("XLA_FLAGS"))
+        raise BackendAsked
+
+    monkeypatch.setattr(run.jax, "default_backend", default_backend)
+    monkeypatch.setattr(run.cli, "avoid_cpu_cholesky_deadlock", lambda: None)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_dump_hlo_as_text=false")  # monkeypatch restores it afterwards
+    (tmp_path / "config.json").write_text(json.dumps({"options": runlog.config_to_json(given), "train": {}}))
+    for args in (argv, argv + ["--deterministic"], resume):
+        with pytest.raises(BackendAsked):
+            run.prepare(parser.parse_args(args))
+        monkeypatch.setenv("XLA_FLAGS", "--xla_dump_hlo_as_text=false")
+    assert flags_when_asked == ["--xla_dump_hlo_as_text=false"] + 2 * [
+        "--xla_dump_hlo_as_text=false --xla_gpu_deterministic_ops=true"]
+    assert capsys.readouterr().out.count("--deterministic: XLA_FLAGS=") == 2
 
 
 def test_eval_episodes_follow_the_preset_reach_the_config_and_old_configs_read_as_none():
