@@ -107,10 +107,10 @@ def avoid_cpu_cholesky_deadlock(environ: dict[str, str] | None = None, gpu_plugi
     return note
 
 
-# XLA's GPU kernels may add in another order on every run (atomic scatter-adds and reductions), so two GPU runs of
-# one command drift apart from their first iteration; under this flag the same 3 hammer iterations came out byte for
-# byte twice, and without it 25 of 35 metrics differed at iteration 0 (one H100, 2026-12-25; experiments/RESULTS.md,
-# "Hammer's Table I on MJX to 100 iterations"). The CPU backend repeats without it.
+# XLA's GPU programs are not deterministic unless asked to be (atomic adds; autotuning may pick other kernels), so two
+# GPU runs of one command drift apart from their first iteration; under this flag the same 3 hammer iterations came
+# out byte for byte twice, and without it 25 of the 34 metrics differed at iteration 0 (one H100, 2026-12-25;
+# experiments/RESULTS.md, "Hammer's Table I on MJX to 100 iterations"). The CPU backend repeats without it.
 DETERMINISTIC_GPU_FLAG = "--xla_gpu_deterministic_ops"
 
 
@@ -119,21 +119,23 @@ def request_deterministic_gpu_ops(environ: dict[str, str] | None = None) -> str 
 
     XLA reads ``XLA_FLAGS`` once, when the backend starts; called later it changes nothing in this process (only
     in its children). Returns the ``XLA_FLAGS`` it wrote into ``environ`` (default ``os.environ``), or None when
-    the flag was already set to true there.
+    they already turn the flag on. Where the flag appears more than once the last one counts (XLA parses them in
+    order); XLA takes a bare flag, true or 1 (any case, quoted or not) as on and false or 0 as off.
 
     Raises:
-      UsageError: ``XLA_FLAGS`` sets the flag to another value.
+      UsageError: ``XLA_FLAGS`` turn the flag off, or give it a value XLA would refuse.
     """
     import os
 
     environ = os.environ if environ is None else environ
     flags = environ.get("XLA_FLAGS", "")
-    values = re.findall(re.escape(DETERMINISTIC_GPU_FLAG) + r"(?:=(\S*))?(?:\s|$)", flags)
-    if values:
-        if any(value.lower() not in ("", "true", "1") for value in values):
-            raise UsageError(f"--deterministic: XLA_FLAGS already sets {DETERMINISTIC_GPU_FLAG} to something other "
-                             f"than true ({flags!r})")
-        return None
+    given = re.findall(r"(?:^|\s)" + re.escape(DETERMINISTIC_GPU_FLAG) + r"(=\S*)?(?=\s|$)", flags)
+    if given:
+        value = given[-1].removeprefix("=").strip("\"'").lower() if given[-1] else "true"
+        if value in ("true", "1"):
+            return None
+        state = "turn it off" if value in ("false", "0") else "give it a value XLA refuses"
+        raise UsageError(f"deterministic GPU ops asked for, but XLA_FLAGS {state}: {flags!r}")
     environ["XLA_FLAGS"] = f"{flags} {DETERMINISTIC_GPU_FLAG}=true".strip()
     return environ["XLA_FLAGS"]
 

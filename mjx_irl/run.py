@@ -1026,7 +1026,8 @@ def prepare(args: argparse.Namespace) -> Prepared:
     started = time.perf_counter()
     saved_run = _saved_run(args)
     saved_options, saved_json = saved_run if saved_run is not None else (None, None)
-    if args.deterministic or (saved_options is not None and saved_options.deterministic):
+    # A resumed run keeps what it recorded (resolve_options refuses --deterministic on a run recorded without it).
+    if (saved_options.deterministic if saved_options is not None else args.deterministic):
         xla_flags = cli.request_deterministic_gpu_ops()  # before jax.default_backend() starts the backend
         if xla_flags is not None:
             print(f"--deterministic: XLA_FLAGS={xla_flags}", flush=True)

@@ -349,16 +349,24 @@ def test_request_deterministic_gpu_ops_adds_xla_flag_once_and_refuses_a_contradi
     assert cli.request_deterministic_gpu_ops(env) == "--xla_gpu_deterministic_ops=true" == env["XLA_FLAGS"]
     env = {"XLA_FLAGS": "--xla_gpu_autotune_level=0"}  # the user's other flags stay, in front
     assert cli.request_deterministic_gpu_ops(env) == "--xla_gpu_autotune_level=0 --xla_gpu_deterministic_ops=true"
+    # Already on, in the spellings XLA accepts (jaxlib 0.10.2 on the CPU took all of these and refused "=yes" and a
+    # bare "="); where it is given twice the last one counts.
     for already in ("--xla_gpu_deterministic_ops=true", "--xla_gpu_deterministic_ops",
-                    "--a=1 --xla_gpu_deterministic_ops=1"):
+                    '--xla_gpu_deterministic_ops="true"', "--a=1 --xla_gpu_deterministic_ops=TRUE",
+                    "--xla_gpu_deterministic_ops=0 --xla_gpu_deterministic_ops=1"):
         env = {"XLA_FLAGS": already}
         assert cli.request_deterministic_gpu_ops(env) is None and env["XLA_FLAGS"] == already
-    env = {"XLA_FLAGS": "--xla_gpu_deterministic_ops_x=1"}  # another flag with the same prefix is not it
-    assert cli.request_deterministic_gpu_ops(env).endswith(" --xla_gpu_deterministic_ops=true")
-    env = {"XLA_FLAGS": "--xla_gpu_deterministic_ops=false --b=2"}
-    with pytest.raises(cli.UsageError, match="already sets --xla_gpu_deterministic_ops to something other than true"):
-        cli.request_deterministic_gpu_ops(env)
-    assert env["XLA_FLAGS"] == "--xla_gpu_deterministic_ops=false --b=2"
+    for other in ("--xla_gpu_deterministic_ops_x=1", "--b--xla_gpu_deterministic_ops"):  # not the flag itself
+        env = {"XLA_FLAGS": other}
+        assert cli.request_deterministic_gpu_ops(env) == other + " --xla_gpu_deterministic_ops=true"
+    for off, why in (("--xla_gpu_deterministic_ops=false --b=2", "turn it off"),
+                     ("--xla_gpu_deterministic_ops=1 --xla_gpu_deterministic_ops=0", "turn it off"),
+                     ("--xla_gpu_deterministic_ops=yes", "a value XLA refuses"),
+                     ("--xla_gpu_deterministic_ops=", "a value XLA refuses")):
+        env = {"XLA_FLAGS": off}
+        with pytest.raises(cli.UsageError, match=f"deterministic GPU ops asked for, but XLA_FLAGS .*{why}"):
+            cli.request_deterministic_gpu_ops(env)
+        assert env["XLA_FLAGS"] == off
 
 
 # The reproduction of experiments/RESULTS.md ("batched Cholesky deadlock"): 4 independent batched Cholesky

@@ -292,7 +292,7 @@ def test_mask_shaping_reaches_the_discriminator_and_old_irl_configs_read_as_mask
     assert run.RunOptions.from_json(stored) == dapg
 
 
-def test_deterministic_is_recorded_kept_on_resume_and_set_before_the_backend_starts(tmp_path, monkeypatch, capsys):
+def test_deterministic_is_recorded_kept_on_resume_and_set_before_the_backend_starts(tmp_path):
     parser = run.build_parser()
     argv = ["--task", "hammer", "--method", "dapg"]
     default = run.resolve_options(parser.parse_args(argv), None, "cpu")
@@ -307,28 +307,30 @@ def test_deterministic_is_recorded_kept_on_resume_and_set_before_the_backend_sta
     with pytest.raises(cli.UsageError, match="started with other deterministic"):
         run.resolve_options(parser.parse_args(resume + ["--deterministic"]), default, "cpu")
 
-    # prepare() writes XLA_FLAGS before it asks JAX for the backend (XLA reads them when the backend starts), from
-    # the flag or, on resume, from the run's record.
-    class BackendAsked(Exception):
-        pass
-
-    flags_when_asked = []
-
-    def default_backend():
-        flags_when_asked.append(os.environ.get("XLA_FLAGS"))
-        raise BackendAsked
-
-    monkeypatch.setattr(run.jax, "default_backend", default_backend)
-    monkeypatch.setattr(run.cli, "avoid_cpu_cholesky_deadlock", lambda: None)
-    monkeypatch.setenv("XLA_FLAGS", "--xla_dump_hlo_as_text=false")  # monkeypatch restores it afterwards
-    (tmp_path / "config.json").write_text(json.dumps({"options": runlog.config_to_json(given), "train": {}}))
-    for args in (argv, argv + ["--deterministic"], resume):
-        with pytest.raises(BackendAsked):
-            run.prepare(parser.parse_args(args))
-        monkeypatch.setenv("XLA_FLAGS", "--xla_dump_hlo_as_text=false")
-    assert flags_when_asked == ["--xla_dump_hlo_as_text=false"] + 2 * [
-        "--xla_dump_hlo_as_text=false --xla_gpu_deterministic_ops=true"]
-    assert capsys.readouterr().out.count("--deterministic: XLA_FLAGS=") == 2
+    # The command line writes XLA_FLAGS before anything starts JAX's backend (XLA reads them then), from the flag or,
+    # on resume, from the run's record only. A fresh process, stopped where prepare() first asks for the backend:
+    stop_at_the_backend = (
+        "import os, sys\n"
+        "from jax._src import xla_bridge\n"
+        "from mjx_irl import run\n"
+        "def default_backend():\n"
+        "    print('BACKEND', xla_bridge.backends_are_initialized(), os.environ.get('XLA_FLAGS'), flush=True)\n"
+        "    os._exit(0)\n"
+        "run.jax.default_backend = default_backend\n"
+        "run.main(sys.argv[1:])\n")
+    recorded_on, recorded_off = tmp_path / "on", tmp_path / "off"
+    for folder, options in ((recorded_on, given), (recorded_off, default)):
+        folder.mkdir()
+        (folder / "config.json").write_text(json.dumps({"options": runlog.config_to_json(options), "train": {}}))
+    env = {name: value for name, value in cache_env().items() if name != "XLA_FLAGS"}
+    on = "BACKEND False --xla_gpu_deterministic_ops=true"
+    for args, expected in ((argv, "BACKEND False None"), (argv + ["--deterministic"], on),
+                           (["--resume", "--out", recorded_on], on),
+                           # refused by resolve_options once the backend is up, with XLA_FLAGS untouched
+                           (["--resume", "--out", recorded_off, "--deterministic"], "BACKEND False None")):
+        result = subprocess.run([sys.executable, "-c", stop_at_the_backend, *map(str, args)], env=env,
+                                capture_output=True, text=True, timeout=300)
+        assert result.returncode == 0 and expected in result.stdout.splitlines(), (args, result.stdout, result.stderr)
 
 
 def test_eval_episodes_follow_the_preset_reach_the_config_and_old_configs_read_as_none():
