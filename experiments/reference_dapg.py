@@ -244,10 +244,10 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, KeyError, OSError) as error:
             raise UsageError(f"--init-policy {args.init_policy}: not a policy npz ({error})") from None
         sizes = run_cli.task_sizes(options.task)
-        if initial_policy is not None and policy_sizes(initial_policy) != sizes:
-            raise UsageError(f"--init-policy {args.init_policy}: maps {policy_sizes(initial_policy)[0]} "
-                             f"observations to {policy_sizes(initial_policy)[1]} actions; {options.task} "
-                             f"has {sizes[0]} and {sizes[1]}")
+        given = None if initial_policy is None else policy_sizes(initial_policy)
+        if given is not None and given != sizes:
+            raise UsageError(f"--init-policy {args.init_policy}: maps {given[0]} observations to {given[1]} "
+                             f"actions; {options.task} has {sizes[0]} and {sizes[1]}")
         out = args.out or Path("runs") / f"{options.task}-reference-{options.method}-{time.strftime('%Y%m%d-%H%M%S')}"
         run_dir = runlog.prepare_run_dir(out, overwrite=args.overwrite, resumable=False)
     except (UsageError, DemoError) as error:
