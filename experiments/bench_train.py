@@ -31,7 +31,8 @@ from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import make
 from mjx_irl.irl.config import IRLHyperparams
-from report import finish_report, git_commit, gpu_timing_lock  # experiments/report.py
+from report import (finish_report, git_commit, gpu_timing_lock, in_worker,  # experiments/report.py
+                    report_even_if_stopped)
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demos"
 
@@ -121,16 +122,21 @@ def main() -> None:
             jobs.append(Job(args.task, "ours", sweep_n))
         jobs.append(Job(args.task, "ours", sweep_n, members=args.sweep_members))
     # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers); each is timed alone.
-    start = time.perf_counter()
-    with concurrent.futures.ThreadPoolExecutor(args.compile_workers) as pool:
-        jobs = list(pool.map(compile_job, jobs))
-    print(f"compiled {len(jobs)} programs in {time.perf_counter() - start:.0f} s", flush=True)
-    horizon = make(args.task).episode_length
-    results = []
-    with gpu_timing_lock():
-        for job in jobs:
-            results.append(time_job(job, args.iterations, horizon))
-            emit(results[-1])
+    # A signal (the call's time limit) still writes the rows timed so far, as bench_env.py does.
+    with report_even_if_stopped(lambda: lines, args.out):
+        start = time.perf_counter()
+        pool = concurrent.futures.ThreadPoolExecutor(args.compile_workers)
+        try:
+            jobs = list(pool.map(compile_job, jobs))
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+        print(f"compiled {len(jobs)} programs in {time.perf_counter() - start:.0f} s", flush=True)
+        horizon = make(args.task).episode_length
+        results = []
+        with gpu_timing_lock():
+            for job in jobs:
+                results.append(in_worker(time_job, job, args.iterations, horizon))  # a signal need not wait for it
+                emit(results[-1])
     if args.sweep_members:
         single = next(r for r in results if r["method"] == "ours" and r["members"] == 1 and r["trajectories"] == sweep_n
                       and not r["evaluation_episodes"])
