@@ -2,9 +2,10 @@
 # Benchmarks one after another under one deadline: $1 = seconds the whole call may take (under the call's
 # limit; its last 20 s are kept for the tar); then "NAME|CAP_S|COMMAND" per step, run from experiments/ with
 # `timeout min(CAP_S, time left)`, skipped when under 30 s are left. COMMAND should write its report to
-# $OUT/NAME.md (e.g. `--out $OUT/NAME.md`, quoted so that $OUT expands on the device); set a variable for one step
-# with `env`, as `env XLA_FLAGS=... python3 ...` (timeout runs the command, not a shell). The logs and a times file
-# come back as one tar (only 8 files come back from $OUT).
+# $OUT/NAME.md (e.g. `--out $OUT/NAME.md`, quoted so that $OUT expands on the device). COMMAND is eval'd after
+# `timeout N`: keep it one simple command (a pipe, `;` or `&&` would leave the rest outside the timeout) and set a
+# variable for it with `env`, as `env XLA_FLAGS=... python3 ...`. The logs and a times file come back as one tar
+# (only 8 files come back from $OUT).
 set -u
 DEADLINE=$1; shift
 T0=$(date +%s)
