@@ -1,7 +1,7 @@
 """Where a training iteration's time goes: each stage of ``train_step`` compiled and timed on its own.
 
     python experiments/profile_stages.py [--task hammer] [--method ours] [--trajectories 200] [--members 1]
-        [--eval-episodes 0] [--repeats 3] [--out results.md]
+        [--eval-episodes 0] [--repeats 3] [--value-batch-size 64] [--out results.md]
 
 The stages are the top-level functions ``train_step`` composes (``mjx_irl/train.py``): ``collect_stage``
 (MJX rollout), the reward stage (``irl_reward_stage``: learned reward and discriminator fit, for the IRL
@@ -18,6 +18,7 @@ Prints one Markdown table (appended to ``--out``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import statistics
 import time
@@ -30,6 +31,7 @@ from mjx_irl import train
 from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import make
+from mjx_irl.rl.value import ValueConfig
 from report import (finish_report, git_commit, gpu_timing_lock, in_worker,  # experiments/report.py
                     report_even_if_stopped)
 
@@ -62,6 +64,10 @@ def main() -> None:
                              "preset's 32); the stages after the rollout see the sampled episodes only (default 0)")
     parser.add_argument("--demos", type=Path, help="default assets/demos/<task>.npz")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--value-batch-size", type=int, default=ValueConfig.batch_size,
+                        help="the value fit's minibatch (default: the DAPG paper's 64). The fit runs "
+                             "2 x floor(samples / this) Adam steps one after another (25,600 at 4096 trajectories "
+                             "of 200 steps and 64); a larger one times what fewer, larger steps would cost")
     parser.add_argument("--out")
     args = parser.parse_args()
     avoid_cpu_cholesky_deadlock()  # before JAX starts its backend
@@ -70,7 +76,8 @@ def main() -> None:
     demo_set = load_demos(args.demos or ASSETS / f"{args.task}.npz", task=args.task)
     demos = train.demos_for_training(demo_set, env.episode_length)
     config = train.TrainConfig(task=args.task, method=args.method, num_trajectories=args.trajectories,
-                               evaluation_episodes=args.eval_episodes)
+                               evaluation_episodes=args.eval_episodes,
+                               value=dataclasses.replace(ValueConfig(), batch_size=args.value_batch_size))
     init_fn, train_step = train.make_train(config, env, demos)
     jdemos = jax.tree.map(jnp.asarray, demos)
     expert = train.expert_transitions(jdemos) if config.is_irl else None
@@ -107,7 +114,7 @@ def main() -> None:
                  f"commit {git_commit()}",
                  "", f"{args.task} / {args.method}, {args.trajectories} trajectories x {members} member(s), "
                  f"{env_steps:,} env steps per iteration (and {args.eval_episodes} mean-action episode(s) per member "
-                 f"in the rollout); medians of {args.repeats} runs", "",
+                 f"in the rollout), value minibatch {args.value_batch_size}; medians of {args.repeats} runs", "",
                  "| stage | s | share of the stage sum | compile s |", "|---|---|---|---|"]
         total = sum(run_s for _, run_s, _ in rows)
         lines += [f"| {name} | {run_s:.3f} | {run_s / total:.0%} | {c:.0f} |" for name, run_s, c in rows]
