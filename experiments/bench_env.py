@@ -19,7 +19,6 @@ All programs are compiled first, a few at a time (``--compile-workers``), then t
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import dataclasses
 import datetime
 import os
@@ -36,7 +35,7 @@ from mjx_irl.envs import SimConfig, default_sim, make
 from mjx_irl.envs.hand import mjx
 from mjx_irl.demos import TASK_SIZES
 from mjx_irl.rl.policy import PolicyParams, load_policy_npz, mean_action, policy_sizes
-from report import (finish_report, git_commit, gpu_timing_lock, in_worker,  # experiments/report.py
+from report import (compile_all, finish_report, git_commit, gpu_timing_lock, in_worker,  # experiments/report.py
                     report_even_if_stopped)
 
 # Each variant sets these fields on the task's defaults (envs.default_sim).
@@ -213,13 +212,7 @@ def main() -> None:
     # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers). A signal (the call's
     # time limit) still writes the rows timed so far, without waiting for the compilations in flight.
     with report_even_if_stopped(lambda: lines, args.out):
-        start = time.perf_counter()
-        pool = concurrent.futures.ThreadPoolExecutor(args.compile_workers)
-        try:
-            jobs = list(pool.map(lambda job: compile_job(job, args.steps), jobs))
-        finally:
-            pool.shutdown(wait=False, cancel_futures=True)
-        print(f"compiled {len(jobs)} programs in {time.perf_counter() - start:.0f} s", flush=True)
+        jobs = compile_all(lambda job: compile_job(job, args.steps), jobs, args.compile_workers)
         with gpu_timing_lock():
             for job in jobs:
                 row = in_worker(time_job, job, args.steps, args.repeats)  # a signal need not wait for it

@@ -17,7 +17,6 @@ Needs the GPU for paper-sized batches; prints one Markdown table (appended to --
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import dataclasses
 import datetime
 import time
@@ -31,7 +30,7 @@ from mjx_irl.cli import avoid_cpu_cholesky_deadlock
 from mjx_irl.demos import load_demos
 from mjx_irl.envs import make
 from mjx_irl.irl.config import IRLHyperparams
-from report import (finish_report, git_commit, gpu_timing_lock, in_worker,  # experiments/report.py
+from report import (compile_all, finish_report, git_commit, gpu_timing_lock, in_worker,  # experiments/report.py
                     report_even_if_stopped)
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demos"
@@ -124,13 +123,7 @@ def main() -> None:
     # XLA compiles outside the GIL, so a few programs compile at once (see --compile-workers); each is timed alone.
     # A signal (the call's time limit) still writes the rows timed so far, as bench_env.py does.
     with report_even_if_stopped(lambda: lines, args.out):
-        start = time.perf_counter()
-        pool = concurrent.futures.ThreadPoolExecutor(args.compile_workers)
-        try:
-            jobs = list(pool.map(compile_job, jobs))
-        finally:
-            pool.shutdown(wait=False, cancel_futures=True)
-        print(f"compiled {len(jobs)} programs in {time.perf_counter() - start:.0f} s", flush=True)
+        jobs = compile_all(compile_job, jobs, args.compile_workers)
         horizon = make(args.task).episode_length
         results = []
         with gpu_timing_lock():

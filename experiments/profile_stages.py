@@ -18,7 +18,6 @@ Prints one Markdown table (appended to ``--out``).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
 import statistics
 import time
@@ -77,7 +76,7 @@ def main() -> None:
     demos = train.demos_for_training(demo_set, env.episode_length)
     config = train.TrainConfig(task=args.task, method=args.method, num_trajectories=args.trajectories,
                                evaluation_episodes=args.eval_episodes,
-                               value=dataclasses.replace(ValueConfig(), batch_size=args.value_batch_size))
+                               value=ValueConfig(batch_size=args.value_batch_size))
     init_fn, train_step = train.make_train(config, env, demos)
     jdemos = jax.tree.map(jnp.asarray, demos)
     expert = train.expert_transitions(jdemos) if config.is_irl else None

@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Iterator
 from typing import TypeVar
 
@@ -79,6 +80,23 @@ def in_worker(fn: Callable[..., T], *args, **kwargs) -> T:
         return pool.submit(fn, *args, **kwargs).result()
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
+
+
+def compile_all(compile_one: Callable[[T], T], jobs: list[T], workers: int) -> list[T]:
+    """``[compile_one(job) for job in jobs]``, ``workers`` at a time in threads (XLA compiles outside the GIL), in
+    order; prints how long they took.
+
+    Inside ``report_even_if_stopped`` a signal ends the wait at once: the pool is not joined, so compilations in
+    flight do not hold the table back (bench_env.py lost a whole table that way before 2026-12-24).
+    """
+    start = time.perf_counter()
+    pool = concurrent.futures.ThreadPoolExecutor(workers)
+    try:
+        compiled = list(pool.map(compile_one, jobs))
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+    print(f"compiled {len(compiled)} programs in {time.perf_counter() - start:.0f} s", flush=True)
+    return compiled
 
 
 @contextlib.contextmanager
